@@ -1,0 +1,142 @@
+"""Built-in 2D smoothing kernels, written with q = r/h.
+
+Normalisations are the 2D ones (integral of W over the plane = 1):
+- cubic spline M4 (Monaghan & Lattanzio 1985), support 2h, sigma = 10 / (7 pi h^2);
+- quintic spline M6 (Morris 1996), support 3h, sigma = 7 / (478 pi h^2);
+- Wendland C2 and C4 (Wendland 1995; Dehnen & Aly 2012 with support 2h),
+  sigma = 7 / (4 pi h^2) and 9 / (4 pi h^2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sphlab.interfaces import Kernel
+
+
+def _q(r: np.ndarray, h: float) -> np.ndarray:
+    return np.asarray(r, dtype=float) / h
+
+
+class CubicSpline(Kernel):
+    """M4 cubic B-spline."""
+
+    description = "cubic B-spline M4 (support 2h)"
+    support = 2.0
+
+    def __init__(self) -> None:
+        pass
+
+    @staticmethod
+    def _sigma(h: float) -> float:
+        return 10.0 / (7.0 * np.pi * h * h)
+
+    def W(self, r, h):
+        q = _q(r, h)
+        a = np.clip(2.0 - q, 0.0, None)
+        b = np.clip(1.0 - q, 0.0, None)
+        return self._sigma(h) * (0.25 * a**3 - b**3)
+
+    def dW_dr(self, r, h):
+        q = _q(r, h)
+        a = np.clip(2.0 - q, 0.0, None)
+        b = np.clip(1.0 - q, 0.0, None)
+        return self._sigma(h) / h * (-0.75 * a**2 + 3.0 * b**2)
+
+    def d2W_dr2(self, r, h):
+        q = _q(r, h)
+        a = np.clip(2.0 - q, 0.0, None)
+        b = np.clip(1.0 - q, 0.0, None)
+        return self._sigma(h) / h**2 * (1.5 * a - 6.0 * b)
+
+
+class QuinticSpline(Kernel):
+    """M6 quintic B-spline."""
+
+    description = "quintic B-spline M6 (support 3h)"
+    support = 3.0
+
+    def __init__(self) -> None:
+        pass
+
+    @staticmethod
+    def _sigma(h: float) -> float:
+        return 7.0 / (478.0 * np.pi * h * h)
+
+    @staticmethod
+    def _terms(q):
+        return (np.clip(3.0 - q, 0.0, None), np.clip(2.0 - q, 0.0, None),
+                np.clip(1.0 - q, 0.0, None))
+
+    def W(self, r, h):
+        a, b, c = self._terms(_q(r, h))
+        return self._sigma(h) * (a**5 - 6.0 * b**5 + 15.0 * c**5)
+
+    def dW_dr(self, r, h):
+        a, b, c = self._terms(_q(r, h))
+        return self._sigma(h) / h * (-5.0 * a**4 + 30.0 * b**4 - 75.0 * c**4)
+
+    def d2W_dr2(self, r, h):
+        a, b, c = self._terms(_q(r, h))
+        return self._sigma(h) / h**2 * (20.0 * a**3 - 120.0 * b**3 + 300.0 * c**3)
+
+
+class WendlandC2(Kernel):
+    """Wendland C2, support 2h."""
+
+    description = "Wendland C2 (support 2h)"
+    support = 2.0
+
+    def __init__(self) -> None:
+        pass
+
+    @staticmethod
+    def _sigma(h: float) -> float:
+        return 7.0 / (4.0 * np.pi * h * h)
+
+    def W(self, r, h):
+        q = _q(r, h)
+        s = np.clip(1.0 - 0.5 * q, 0.0, None)
+        return self._sigma(h) * s**4 * (2.0 * q + 1.0)
+
+    def dW_dr(self, r, h):
+        q = _q(r, h)
+        s = np.clip(1.0 - 0.5 * q, 0.0, None)
+        return self._sigma(h) / h * (-5.0 * q * s**3)
+
+    def d2W_dr2(self, r, h):
+        q = _q(r, h)
+        s = np.clip(1.0 - 0.5 * q, 0.0, None)
+        return self._sigma(h) / h**2 * (-5.0 * s**3 + 7.5 * q * s**2)
+
+
+class WendlandC4(Kernel):
+    """Wendland C4, support 2h."""
+
+    description = "Wendland C4 (support 2h)"
+    support = 2.0
+
+    def __init__(self) -> None:
+        pass
+
+    @staticmethod
+    def _sigma(h: float) -> float:
+        return 9.0 / (4.0 * np.pi * h * h)
+
+    def W(self, r, h):
+        q = _q(r, h)
+        s = np.clip(1.0 - 0.5 * q, 0.0, None)
+        return self._sigma(h) * s**6 * (35.0 / 12.0 * q * q + 3.0 * q + 1.0)
+
+    def dW_dr(self, r, h):
+        # d/dq [s^6 (35/12 q^2 + 3 q + 1)] = -(14/3) q (1 + 5q/2) s^5
+        q = _q(r, h)
+        s = np.clip(1.0 - 0.5 * q, 0.0, None)
+        return self._sigma(h) / h * (-(14.0 / 3.0) * q * s**5 * (1.0 + 2.5 * q))
+
+    def d2W_dr2(self, r, h):
+        q = _q(r, h)
+        s = np.clip(1.0 - 0.5 * q, 0.0, None)
+        # d/dq [-(14/3) q (1 + 2.5 q) s^5]
+        g = -(14.0 / 3.0) * ((1.0 + 5.0 * q) * s**5 - 2.5 * q * (1.0 + 2.5 * q) * s**4)
+        return self._sigma(h) / h**2 * g

@@ -1,0 +1,60 @@
+"""The vortex spin-down of the chapter (Section 7.2): a rigid rotation in a closed box."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sphlab.interfaces import Scene, SceneSetup, Side
+from sphlab.placement import PLACEMENTS, place
+
+
+class VortexSpindown(Scene):
+    """Fluid at rest density rho0 in [0, L]^2, no-slip walls, initial
+    u = omega (y - L/2), v = omega (L/2 - x) with omega = 0.25 (1/s); no gravity."""
+
+    description = "vortex spin-down in a closed box (chapter 7, Figs. 7.3-7.7)"
+    defaults = {
+        "particles.n": 14273,
+        "time.dt": 0.001,
+        "time.t_end": 20.0,
+        "time.output_every": 0.5,
+        "physics.viscosity": 0.00118,
+        "physics.gravity": 0.0,
+    }
+    quick = {"particles.n": 1600, "time.t_end": 3.0, "time.output_every": 0.5,
+             "time.dt": 0.002}
+
+    def __init__(self, omega: float = 0.25, length: float = 1.0, rho0: float = 1.0,
+                 placement: str = "poisson_disk") -> None:
+        if length <= 0:
+            raise ValueError(f"length must be > 0, got {length}")
+        if rho0 <= 0:
+            raise ValueError(f"rho0 must be > 0, got {rho0}")
+        if placement not in PLACEMENTS:
+            raise ValueError(f"placement {placement!r}; accepted: {', '.join(PLACEMENTS)}")
+        self.omega = omega
+        self.length = length
+        self.rho0 = rho0
+        self.placement = placement
+
+    def build(self, n: int, viscosity: float, gravity: float, seed: int = 0) -> SceneSetup:
+        L = self.length
+        bounds = (0.0, L, 0.0, L)
+        x = place(self.placement, n, bounds, seed)
+        N = len(x)
+        c = 0.5 * L
+        v = self.omega * np.column_stack([x[:, 1] - c, c - x[:, 0]])
+        area = L * L
+        g = None if gravity == 0 else np.array([0.0, -gravity])
+        return SceneSetup(
+            x=x, v=v, m=np.full(N, self.rho0 * area / N), rho=np.full(N, self.rho0),
+            mu=np.full(N, viscosity), phase=np.zeros(N, dtype=np.int8), bounds=bounds,
+            sides={s: Side("no_slip") for s in ("left", "right", "bottom", "top")},
+            gravity=g, dx=np.sqrt(area / N),
+        )
+
+    def rigid_rotation_energy(self, rho0: float | None = None) -> float:
+        """Closed-form kinetic energy of the initial rotation in the box:
+        E = 1/2 rho omega^2 int (x-c)^2 + (y-c)^2 dA = rho omega^2 L^4 / 12."""
+        rho = self.rho0 if rho0 is None else rho0
+        return rho * self.omega**2 * self.length**4 / 12.0

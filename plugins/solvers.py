@@ -1,0 +1,696 @@
+"""Built-in linear solvers for the pressure Poisson system.
+
+Every solver implements :class:`sphlab.interfaces.Solver`:
+
+* ``setup(A)`` builds the preconditioner / AMG hierarchy / factorisation and returns the
+  time it took (seconds). ``solve`` calls it itself when it has not been called yet (or
+  when the matrix changed shape); call ``setup`` again whenever A changes.
+* ``solve(A, b, x0, rtol, maxiter, nullspace)`` returns ``(x, SolveInfo)``. It never
+  raises for non-convergence. ``SolveInfo.residual`` is the relative residual
+  ``||b - A x|| / ||b||`` recomputed explicitly after the solve, and ``info == 0``
+  (converged) holds exactly when that residual is ``<= rtol``. ``info > 0`` is the
+  number of iterations done without converging, ``info < 0`` a breakdown.
+  ``SolveInfo.setup_seconds`` is the set-up time spent for this solve: a pending
+  explicit ``setup`` call, an automatic one, and any set-up ``solve`` had to do for the
+  null space (an AMG hierarchy for a different near-null space, Direct's bordered
+  factorisation). A second solve that reuses the same set-up reports 0.
+
+Singular (pure-Neumann) systems: when ``nullspace`` ``n`` is given, A is taken to be
+symmetric positive semi-definite with ``A n = 0``. The right-hand side is projected onto
+the range of A, ``b <- b - n (n.b)/(n.n)`` (and the reported residual is relative to this
+projected b), x0 is projected orthogonally to n, Krylov preconditioners are wrapped as
+``P M P`` with ``P`` that projection, and the returned x is orthogonal to n.
+
+When the true residual of a solution a Krylov method called converged is above rtol
+(the recursively updated residual drifted), the method is restarted from that x with the
+iterations left (residual replacement), so ``converged`` is always honest.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, ClassVar
+
+import numpy as np
+import pyamg
+import scipy.sparse as sp
+import scipy.sparse.linalg as sla
+
+from sphlab.interfaces import SolveInfo, Solver
+
+__all__ = [
+    "PyAMGCG",
+    "PyAMGSA",
+    "PyAMGRugeStuben",
+    "CGJacobi",
+    "CGILU",
+    "BiCGStabJacobi",
+    "BiCGStabILU",
+    "GMRESJacobi",
+    "GMRESILU",
+    "Direct",
+]
+
+#: extra solver rounds (residual replacement) allowed when the true residual of a
+#: "converged" iterate is still above rtol
+_MAX_REFINEMENTS = 3
+#: rtol factor used in the refinement rounds, to land safely below rtol
+_REFINE_MARGIN = 0.5
+
+
+# --------------------------------------------------------------------------- helpers
+def _as_csr(A: Any) -> sp.csr_matrix:
+    """A as a float64 CSR matrix (no copy when it already is one)."""
+    if isinstance(A, sp.csr_matrix) and A.dtype == np.float64:
+        return A
+    return sp.csr_matrix(A, dtype=np.float64)
+
+
+class _Projector:
+    """Orthogonal projection onto the complement of a null-space vector n."""
+
+    def __init__(self, n: np.ndarray) -> None:
+        n = np.asarray(n, dtype=np.float64).ravel()
+        nn = float(n @ n)
+        if not np.isfinite(nn) or nn == 0.0:
+            raise ValueError("nullspace vector must be finite and non-zero")
+        self.n = n
+        self.unit = n / math.sqrt(nn)
+
+    def __call__(self, v: np.ndarray) -> np.ndarray:
+        return v - self.unit * (self.unit @ v)
+
+
+def _same_direction(u: np.ndarray | None, v: np.ndarray | None) -> bool:
+    """Whether two unit vectors (None meaning the normalised constant) are parallel."""
+    if u is None and v is None:
+        return True
+    if u is None or v is None:
+        w = v if u is None else u
+        c = np.full_like(w, 1.0 / math.sqrt(w.size))
+        return abs(abs(float(c @ w)) - 1.0) < 1e-12
+    return u.shape == v.shape and abs(abs(float(u @ v)) - 1.0) < 1e-12
+
+
+def _project_operator(M: sla.LinearOperator | None, proj: _Projector | None,
+                      n: int) -> sla.LinearOperator | None:
+    """``P M P`` (or just ``P`` without M) when a null space is given, else M."""
+    if proj is None:
+        return M
+    if M is None:
+        return sla.LinearOperator((n, n), matvec=proj, dtype=np.float64)
+
+    def mv(v: np.ndarray) -> np.ndarray:
+        return proj(np.ravel(M.matvec(proj(np.ravel(v)))))
+
+    return sla.LinearOperator((n, n), matvec=mv, rmatvec=mv, dtype=np.float64)
+
+
+def _jacobi_operator(A: sp.csr_matrix) -> sla.LinearOperator:
+    d = A.diagonal().astype(np.float64)
+    d[d == 0.0] = 1.0
+    inv = 1.0 / d
+    return sla.LinearOperator(A.shape, matvec=lambda v: inv * np.ravel(v), dtype=np.float64)
+
+
+def _ilu_operator(A: sp.csr_matrix, drop_tol: float, fill_factor: float,
+                  symmetric_mode: bool = True) -> sla.LinearOperator:
+    """ILU preconditioner (SuperLU ``spilu``).
+
+    ``symmetric_mode`` uses a symmetric ordering (MMD on A^T + A), no partial pivoting and
+    SuperLU's SymmetricMode: for a symmetric (semi-)definite M-matrix this gives a nearly
+    symmetric factor, which CG needs (the default COLAMD/partial-pivoting ILU is too
+    asymmetric for CG). On a singular Neumann matrix the last pivot can be tiny; the
+    ``P M P`` wrapping applied when a null space is given removes that mode. Should the
+    factorisation fail (exactly singular), the *preconditioner* (never the system) is
+    built from a slightly shifted matrix.
+    """
+    Ac = A.tocsc()
+    kw: dict[str, Any] = {"drop_tol": drop_tol, "fill_factor": fill_factor}
+    if symmetric_mode:
+        kw.update(permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                  options={"SymmetricMode": True})
+    try:
+        ilu = sla.spilu(Ac, **kw)
+    except RuntimeError:
+        shift = 1e-10 * max(float(np.abs(Ac.diagonal()).max(initial=0.0)), 1.0)
+        ilu = sla.spilu((Ac + shift * sp.identity(Ac.shape[0], format="csc")).tocsc(), **kw)
+    return sla.LinearOperator(A.shape, matvec=lambda v: ilu.solve(np.ravel(v)),
+                              dtype=np.float64)
+
+
+def _krylov(method: str, A: sp.csr_matrix, b: np.ndarray, x0: np.ndarray, rtol: float,
+            maxiter: int, M: sla.LinearOperator | None,
+            restart: int = 50) -> tuple[np.ndarray, int, int]:
+    """One SciPy Krylov run; returns (x, scipy info, iterations done).
+
+    For GMRES ``maxiter`` counts inner iterations; it is rounded up to whole restart
+    cycles.
+    """
+    count = [0]
+
+    def cb(_: Any) -> None:
+        count[0] += 1
+
+    if method == "cg":
+        x, info = sla.cg(A, b, x0=x0, rtol=rtol, atol=0.0, maxiter=maxiter, M=M, callback=cb)
+    elif method == "bicgstab":
+        x, info = sla.bicgstab(A, b, x0=x0, rtol=rtol, atol=0.0, maxiter=maxiter, M=M,
+                               callback=cb)
+    elif method == "gmres":
+        rs = max(1, min(int(restart), maxiter))
+        cycles = max(1, math.ceil(maxiter / rs))
+        x, info = sla.gmres(A, b, x0=x0, rtol=rtol, atol=0.0, restart=rs, maxiter=cycles,
+                            M=M, callback=cb, callback_type="pr_norm")
+    else:  # pragma: no cover - guarded by the constructors
+        raise ValueError(f"unknown Krylov method {method!r}")
+    return np.asarray(x, dtype=np.float64), int(info), count[0]
+
+
+# --------------------------------------------------------------------------- base
+class _BaseSolver(Solver):
+    """Shared solve driver: projection, explicit residual, honest convergence flag."""
+
+    def __init__(self, rtol: float = 1e-8, maxiter: int = 500) -> None:
+        super().__init__(rtol=rtol, maxiter=maxiter)
+        self._ready = False
+        self._shape: tuple[int, int] | None = None
+        self._pending_setup = 0.0
+
+    # -- to implement
+    def _setup(self, A: sp.csr_matrix) -> None:
+        raise NotImplementedError
+
+    def _prepare(self, A: sp.csr_matrix, proj: _Projector | None) -> None:
+        """Extra set-up that depends on the null space (timed as set-up)."""
+
+    def _run(self, A: sp.csr_matrix, b: np.ndarray, x0: np.ndarray, rtol: float,
+             maxiter: int, proj: _Projector | None) -> tuple[np.ndarray, int, int]:
+        """One solver round from x0: (x, raw info, iterations)."""
+        raise NotImplementedError
+
+    # -- the interface
+    def setup(self, A: sp.spmatrix) -> float:
+        t0 = time.perf_counter()
+        A = _as_csr(A)
+        if A.ndim != 2 or A.shape[0] != A.shape[1]:
+            raise ValueError(f"A must be square, got shape {A.shape}")
+        self._setup(A)
+        self._shape = A.shape
+        self._ready = True
+        dt = time.perf_counter() - t0
+        self._pending_setup += dt
+        return dt
+
+    def solve(
+        self,
+        A: sp.spmatrix,
+        b: np.ndarray,
+        x0: np.ndarray | None = None,
+        rtol: float | None = None,
+        maxiter: int | None = None,
+        nullspace: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, SolveInfo]:
+        rtol = float(self.rtol if rtol is None else rtol)
+        maxiter = int(self.maxiter if maxiter is None else maxiter)
+        A = _as_csr(A)
+        n = A.shape[0]
+        b = np.asarray(b, dtype=np.float64).ravel()
+        if A.shape != (n, n) or b.shape != (n,):
+            raise ValueError(f"shape mismatch: A {A.shape}, b {b.shape}")
+        proj = None
+        if nullspace is not None:
+            proj = _Projector(nullspace)
+            if proj.n.shape != (n,):
+                raise ValueError(f"nullspace must have shape ({n},), got {proj.n.shape}")
+
+        if not self._ready or self._shape != A.shape:
+            self.setup(A)
+        t0 = time.perf_counter()
+        self._prepare(A, proj)
+        setup_seconds = self._pending_setup + (time.perf_counter() - t0)
+        self._pending_setup = 0.0
+
+        t0 = time.perf_counter()
+        if proj is not None:
+            b = proj(b)
+        bnorm = float(np.linalg.norm(b))
+        if bnorm == 0.0 or not np.isfinite(bnorm):
+            if bnorm == 0.0:
+                return np.zeros(n), SolveInfo(0, 0, 0.0, setup_seconds,
+                                              time.perf_counter() - t0)
+            return np.zeros(n), SolveInfo(-1, 0, float("nan"), setup_seconds,
+                                          time.perf_counter() - t0)
+        if x0 is None:
+            x = np.zeros(n)
+        else:
+            x = np.array(x0, dtype=np.float64).ravel()
+            if x.shape != (n,):
+                raise ValueError(f"x0 must have shape ({n},), got {x.shape}")
+            if proj is not None:
+                x = proj(x)
+
+        iters = 0
+        raw = 0
+        round_rtol = rtol
+        for _ in range(1 + _MAX_REFINEMENTS):
+            left = maxiter - iters if self.iterative else 1
+            if left <= 0:
+                break
+            x_new, raw, k = self._run(A, b, x, round_rtol, left, proj)
+            iters += k
+            if np.all(np.isfinite(x_new)):
+                x = x_new
+                if proj is not None:
+                    x = proj(x)
+            else:
+                raw = raw if raw < 0 else -1
+            res = float(np.linalg.norm(b - A @ x)) / bnorm
+            # stop unless the method claimed convergence but the true residual disagrees
+            if res <= rtol or raw != 0 or not self.iterative:
+                break
+            round_rtol = _REFINE_MARGIN * rtol
+        res = float(np.linalg.norm(b - A @ x)) / bnorm
+        if res <= rtol:
+            info = 0
+        elif raw < 0:
+            info = raw
+        else:
+            info = max(iters, 1)
+        return x, SolveInfo(info=info, iterations=iters, residual=res,
+                            setup_seconds=setup_seconds,
+                            solve_seconds=time.perf_counter() - t0)
+
+
+# --------------------------------------------------------------------------- scipy Krylov
+class _KrylovSolver(_BaseSolver):
+    method: ClassVar[str] = "cg"
+    restart: int = 50
+
+    def __init__(self, rtol: float = 1e-8, maxiter: int = 500) -> None:
+        super().__init__(rtol=rtol, maxiter=maxiter)
+        self._M: sla.LinearOperator | None = None
+
+    def _preconditioner(self, A: sp.csr_matrix) -> sla.LinearOperator | None:
+        raise NotImplementedError
+
+    def _setup(self, A: sp.csr_matrix) -> None:
+        self._M = self._preconditioner(A)
+
+    def _run(self, A, b, x0, rtol, maxiter, proj):
+        M = _project_operator(self._M, proj, A.shape[0])
+        return _krylov(self.method, A, b, x0, rtol, maxiter, M, self.restart)
+
+
+class _JacobiMixin:
+    def _preconditioner(self, A: sp.csr_matrix) -> sla.LinearOperator:
+        return _jacobi_operator(A)
+
+
+class _ILUMixin:
+    drop_tol: float
+    fill_factor: float
+    symmetric_mode: bool
+
+    def _preconditioner(self, A: sp.csr_matrix) -> sla.LinearOperator:
+        return _ilu_operator(A, self.drop_tol, self.fill_factor, self.symmetric_mode)
+
+
+class CGJacobi(_JacobiMixin, _KrylovSolver):
+    """Conjugate gradients with a Jacobi (diagonal) preconditioner."""
+
+    description: ClassVar[str] = "SciPy conjugate gradients, Jacobi (diagonal) preconditioner"
+    requires_symmetric: ClassVar[bool] = True
+    iterative: ClassVar[bool] = True
+    method: ClassVar[str] = "cg"
+
+    def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500) -> None:
+        super().__init__(rtol=rtol, maxiter=maxiter)
+
+
+class CGILU(_ILUMixin, _KrylovSolver):
+    """Conjugate gradients with an incomplete-LU preconditioner (SuperLU ``spilu``).
+
+    With ``symmetric_mode`` (default) the ILU uses a symmetric ordering without pivoting,
+    so the factor is nearly symmetric, as CG needs; with the default drop tolerance it
+    converges in a few iterations. ``symmetric_mode=False`` is SuperLU's default
+    (COLAMD, partial pivoting), which is too asymmetric for CG in general.
+    """
+
+    description: ClassVar[str] = "SciPy conjugate gradients, incomplete-LU (spilu) preconditioner"
+    requires_symmetric: ClassVar[bool] = True
+    iterative: ClassVar[bool] = True
+    method: ClassVar[str] = "cg"
+
+    def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500, drop_tol: float = 1e-4,
+                 fill_factor: float = 10, symmetric_mode: bool = True) -> None:
+        super().__init__(rtol=rtol, maxiter=maxiter)
+        self.drop_tol = drop_tol
+        self.fill_factor = fill_factor
+        self.symmetric_mode = symmetric_mode
+
+
+class BiCGStabJacobi(_JacobiMixin, _KrylovSolver):
+    """BiCGStab with a Jacobi (diagonal) preconditioner."""
+
+    description: ClassVar[str] = "SciPy BiCGStab, Jacobi (diagonal) preconditioner"
+    requires_symmetric: ClassVar[bool] = False
+    iterative: ClassVar[bool] = True
+    method: ClassVar[str] = "bicgstab"
+
+    def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500) -> None:
+        super().__init__(rtol=rtol, maxiter=maxiter)
+
+
+class BiCGStabILU(_ILUMixin, _KrylovSolver):
+    """BiCGStab with an incomplete-LU preconditioner (SuperLU ``spilu``)."""
+
+    description: ClassVar[str] = "SciPy BiCGStab, incomplete-LU (spilu) preconditioner"
+    requires_symmetric: ClassVar[bool] = False
+    iterative: ClassVar[bool] = True
+    method: ClassVar[str] = "bicgstab"
+
+    def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500, drop_tol: float = 1e-4,
+                 fill_factor: float = 10, symmetric_mode: bool = True) -> None:
+        super().__init__(rtol=rtol, maxiter=maxiter)
+        self.drop_tol = drop_tol
+        self.fill_factor = fill_factor
+        self.symmetric_mode = symmetric_mode
+
+
+class GMRESJacobi(_JacobiMixin, _KrylovSolver):
+    """Restarted GMRES with a Jacobi preconditioner; ``maxiter`` counts inner iterations
+    (rounded up to whole restart cycles)."""
+
+    description: ClassVar[str] = "SciPy restarted GMRES, Jacobi (diagonal) preconditioner"
+    requires_symmetric: ClassVar[bool] = False
+    iterative: ClassVar[bool] = True
+    method: ClassVar[str] = "gmres"
+
+    def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500, restart: int = 50) -> None:
+        super().__init__(rtol=rtol, maxiter=maxiter)
+        self.restart = restart
+
+
+class GMRESILU(_ILUMixin, _KrylovSolver):
+    """Restarted GMRES with an incomplete-LU preconditioner; ``maxiter`` counts inner
+    iterations (rounded up to whole restart cycles)."""
+
+    description: ClassVar[str] = "SciPy restarted GMRES, incomplete-LU (spilu) preconditioner"
+    requires_symmetric: ClassVar[bool] = False
+    iterative: ClassVar[bool] = True
+    method: ClassVar[str] = "gmres"
+
+    def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500, restart: int = 50,
+                 drop_tol: float = 1e-4, fill_factor: float = 10,
+                 symmetric_mode: bool = True) -> None:
+        super().__init__(rtol=rtol, maxiter=maxiter)
+        self.restart = restart
+        self.drop_tol = drop_tol
+        self.fill_factor = fill_factor
+        self.symmetric_mode = symmetric_mode
+
+
+# --------------------------------------------------------------------------- pyamg
+class _AMGSolver(_BaseSolver):
+    """AMG hierarchy management: rebuilt on every ``rebuild_every``-th ``setup`` call.
+
+    Between rebuilds the old hierarchy preconditions the *new* matrix passed to
+    ``solve``.
+    """
+
+    rebuild_every: int = 1
+    #: whether the hierarchy uses a near-null-space B (smoothed aggregation)
+    _uses_B: ClassVar[bool] = False
+
+    def __init__(self, rtol: float = 1e-8, maxiter: int = 500) -> None:
+        super().__init__(rtol=rtol, maxiter=maxiter)
+        self._ml: pyamg.multilevel.MultilevelSolver | None = None
+        self._ml_shape: tuple[int, int] | None = None
+        self._ml_matrix: sp.csr_matrix | None = None
+        self._ml_B: np.ndarray | None = None  # unit vector, None = constant
+        self._want_B: np.ndarray | None = None
+        self._n_setups = 0
+        self._M: sla.LinearOperator | None = None
+
+    def _build(self, A: sp.csr_matrix) -> pyamg.multilevel.MultilevelSolver:
+        raise NotImplementedError
+
+    def _rebuild(self, A: sp.csr_matrix) -> None:
+        self._ml = self._build(A)
+        self._ml_shape = A.shape
+        self._ml_matrix = A
+        self._ml_B = self._want_B
+        self._M = self._ml.aspreconditioner(cycle=self.cycle)
+
+    def _setup(self, A: sp.csr_matrix) -> None:
+        k = max(1, int(self.rebuild_every))
+        due = self._n_setups % k == 0
+        self._n_setups += 1
+        if self._ml is None or self._ml_shape != A.shape or due:
+            self._rebuild(A)
+
+    def _prepare(self, A: sp.csr_matrix, proj: _Projector | None) -> None:
+        if not self._uses_B or proj is None:
+            return
+        if not _same_direction(self._ml_B, proj.unit):
+            # the hierarchy was built for another near-null space: rebuild with this one
+            self._want_B = proj.unit.copy()
+            self._rebuild(A)
+
+    def _B(self) -> np.ndarray | None:
+        return None if self._want_B is None else self._want_B.reshape(-1, 1)
+
+    def _fresh(self, A: sp.csr_matrix) -> bool:
+        """Whether the hierarchy's finest matrix is A itself."""
+        H = self._ml_matrix
+        if H is None:
+            return False
+        if H is A:
+            return True
+        return (H.shape == A.shape and H.nnz == A.nnz and np.array_equal(H.indptr, A.indptr)
+                and np.array_equal(H.indices, A.indices) and np.array_equal(H.data, A.data))
+
+    def _standalone(self, A, b, x0, rtol, maxiter, proj):
+        """AMG cycles without acceleration."""
+        if maxiter <= 0:
+            return x0, 1, 0
+        if self._fresh(A):
+            res: list[float] = []
+            x, info = self._ml.solve(b, x0=x0, tol=rtol, maxiter=maxiter, cycle=self.cycle,
+                                     accel=None, residuals=res, return_info=True)
+            return np.asarray(x, dtype=np.float64).ravel(), int(info), max(len(res) - 1, 0)
+        # stale hierarchy: stationary iteration x <- x + M (b - A x) with the new A
+        bnorm = float(np.linalg.norm(b))
+        x = x0.copy()
+        for it in range(1, maxiter + 1):
+            x = x + np.ravel(self._M.matvec(b - A @ x))
+            if proj is not None:
+                x = proj(x)
+            if float(np.linalg.norm(b - A @ x)) < rtol * bnorm:
+                return x, 0, it
+        return x, maxiter, maxiter
+
+
+class PyAMGCG(_AMGSolver):
+    """Conjugate gradients preconditioned by one smoothed-aggregation V-cycle (pyamg).
+
+    ``rebuild_every = k`` rebuilds the hierarchy on every k-th ``setup`` call only; in
+    between, the previous hierarchy preconditions CG on the new matrix. With a null
+    space, the hierarchy is built with ``B = nullspace``.
+    """
+
+    description: ClassVar[str] = "CG preconditioned by a pyamg smoothed-aggregation V-cycle"
+    requires_symmetric: ClassVar[bool] = True
+    iterative: ClassVar[bool] = True
+    _uses_B: ClassVar[bool] = True
+
+    def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500, rebuild_every: int = 1,
+                 strength: str = "symmetric", smoother: str = "block_gauss_seidel",
+                 max_coarse: int = 10, cycle: str = "V") -> None:
+        super().__init__(rtol=rtol, maxiter=maxiter)
+        self.rebuild_every = rebuild_every
+        self.strength = strength
+        self.smoother = smoother
+        self.max_coarse = max_coarse
+        self.cycle = cycle
+
+    def _build(self, A: sp.csr_matrix) -> pyamg.multilevel.MultilevelSolver:
+        sm = (self.smoother, {"sweep": "symmetric"})
+        return pyamg.smoothed_aggregation_solver(
+            A, B=self._B(), symmetry="hermitian", strength=self.strength,
+            presmoother=sm, postsmoother=sm, max_coarse=self.max_coarse)
+
+    def _run(self, A, b, x0, rtol, maxiter, proj):
+        M = _project_operator(self._M, proj, A.shape[0])
+        return _krylov("cg", A, b, x0, rtol, maxiter, M)
+
+
+class PyAMGSA(_AMGSolver):
+    """Smoothed-aggregation AMG (pyamg) used stand-alone: V-cycles, no Krylov acceleration.
+
+    ``rebuild_every`` as for :class:`PyAMGCG`; with a stale hierarchy the cycles are
+    applied as the stationary iteration ``x <- x + M (b - A x)`` on the new A.
+    """
+
+    description: ClassVar[str] = "pyamg smoothed-aggregation AMG, stand-alone V-cycles"
+    requires_symmetric: ClassVar[bool] = True
+    iterative: ClassVar[bool] = True
+    _uses_B: ClassVar[bool] = True
+
+    def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500, rebuild_every: int = 1,
+                 strength: str = "symmetric", smoother: str = "block_gauss_seidel",
+                 max_coarse: int = 10, cycle: str = "V") -> None:
+        super().__init__(rtol=rtol, maxiter=maxiter)
+        self.rebuild_every = rebuild_every
+        self.strength = strength
+        self.smoother = smoother
+        self.max_coarse = max_coarse
+        self.cycle = cycle
+
+    _build = PyAMGCG._build
+
+    def _run(self, A, b, x0, rtol, maxiter, proj):
+        return self._standalone(A, b, x0, rtol, maxiter, proj)
+
+
+class PyAMGRugeStuben(_AMGSolver):
+    """Classical Ruge-Stuben AMG (pyamg) as the preconditioner of a Krylov method.
+
+    ``accel``: ``"cg"`` (default), ``"bicgstab"``, ``"gmres"`` (restart 50) or ``None``
+    for stand-alone V-cycles. ``theta`` is the classical strength threshold.
+    """
+
+    description: ClassVar[str] = "CG preconditioned by a pyamg Ruge-Stuben (classical) V-cycle"
+    requires_symmetric: ClassVar[bool] = True
+    iterative: ClassVar[bool] = True
+
+    _ACCELS: ClassVar[tuple[str | None, ...]] = ("cg", "bicgstab", "gmres", None)
+
+    def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500, accel: str | None = "cg",
+                 rebuild_every: int = 1, theta: float = 0.25, max_coarse: int = 10,
+                 cycle: str = "V") -> None:
+        if accel not in self._ACCELS:
+            raise ValueError(f"accel must be one of {self._ACCELS}, got {accel!r}")
+        super().__init__(rtol=rtol, maxiter=maxiter)
+        self.accel = accel
+        self.rebuild_every = rebuild_every
+        self.theta = theta
+        self.max_coarse = max_coarse
+        self.cycle = cycle
+
+    def _build(self, A: sp.csr_matrix) -> pyamg.multilevel.MultilevelSolver:
+        return pyamg.ruge_stuben_solver(A, strength=("classical", {"theta": self.theta}),
+                                        max_coarse=self.max_coarse)
+
+    def _run(self, A, b, x0, rtol, maxiter, proj):
+        if self.accel is None:
+            return self._standalone(A, b, x0, rtol, maxiter, proj)
+        M = _project_operator(self._M, proj, A.shape[0])
+        return _krylov(self.accel, A, b, x0, rtol, maxiter, M)
+
+
+# --------------------------------------------------------------------------- direct
+class Direct(_BaseSolver):
+    """Sparse direct solve (SuperLU ``splu``).
+
+    With a null space n the bordered system ``[[A, n], [n^T, 0]] [x; lam] = [b; 0]`` is
+    factorised instead (non-singular when null(A) = span(n)); its x is the exact solution
+    orthogonal to n of ``A x = P b``. The diagonal of A is never perturbed. ``setup``
+    already factorises the bordered system with the constant vector when A annihilates
+    constants, so a Neumann solve with ``nullspace=ones`` reuses it. A factorisation is
+    only reused for the very same matrix. ``refine`` steps of iterative refinement are
+    taken when the residual is above rtol (reported as iterations).
+    """
+
+    description: ClassVar[str] = "sparse direct LU (SuperLU); bordered system for a null space"
+    requires_symmetric: ClassVar[bool] = False
+    iterative: ClassVar[bool] = False
+
+    def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500, permc_spec: str = "COLAMD",
+                 refine: int = 2) -> None:
+        super().__init__(rtol=rtol, maxiter=maxiter)
+        self.permc_spec = permc_spec
+        self.refine = refine
+        self._A: sp.csr_matrix | None = None
+        self._lu: Any = None
+        self._lu_n: np.ndarray | None = None  # unit null vector of the bordered factor
+        self._lu_error: str | None = None
+
+    def _factor(self, A: sp.csr_matrix, unit: np.ndarray | None) -> None:
+        self._lu, self._lu_n, self._lu_error = None, unit, None
+        if unit is None:
+            K = A.tocsc()
+        else:
+            d = np.abs(A.diagonal())
+            scale = float(d.max(initial=0.0)) or 1.0
+            nv = (scale * unit).reshape(-1, 1)
+            K = sp.bmat([[A, sp.csr_matrix(nv)], [sp.csr_matrix(nv.T), None]], format="csc")
+        try:
+            self._lu = sla.splu(K, permc_spec=self.permc_spec)
+        except RuntimeError as exc:  # exactly singular
+            self._lu_error = str(exc)
+
+    def _setup(self, A: sp.csr_matrix) -> None:
+        self._A = A
+        n = A.shape[0]
+        ones = np.ones(n)
+        scale = float(abs(A).sum(axis=1).max()) if A.nnz else 0.0
+        if n > 1 and scale > 0 and float(np.abs(A @ ones).max()) <= 1e-12 * scale:
+            self._factor(A, ones / math.sqrt(n))
+        else:
+            self._factor(A, None)
+
+    def _same_matrix(self, A: sp.csr_matrix) -> bool:
+        H = self._A
+        if H is None:
+            return False
+        if H is A:
+            return True
+        return (H.shape == A.shape and H.nnz == A.nnz and np.array_equal(H.indptr, A.indptr)
+                and np.array_equal(H.indices, A.indices) and np.array_equal(H.data, A.data))
+
+    def _prepare(self, A: sp.csr_matrix, proj: _Projector | None) -> None:
+        if not self._same_matrix(A):
+            self._A = A
+            self._factor(A, None if proj is None else proj.unit)
+            return
+        if proj is not None and (self._lu_n is None or not _same_direction(self._lu_n,
+                                                                           proj.unit)):
+            self._factor(A, proj.unit)
+
+    def _apply(self, r: np.ndarray) -> np.ndarray:
+        n = r.shape[0]
+        if self._lu_n is None:
+            return self._lu.solve(r)
+        return self._lu.solve(np.concatenate([r, [0.0]]))[:n]
+
+    def _run(self, A, b, x0, rtol, maxiter, proj):
+        if self._lu is None:
+            return x0, -1, 0
+        bnorm = float(np.linalg.norm(b))
+        x = self._apply(b)
+        steps = 0
+        for _ in range(max(0, int(self.refine))):
+            r = b - A @ x
+            if float(np.linalg.norm(r)) <= rtol * bnorm:
+                break
+            x = x + self._apply(r)
+            steps += 1
+        return x, 0, steps
+
+
+SOLVERS: dict[str, type[Solver]] = {
+    "pyamg_cg": PyAMGCG,
+    "pyamg_sa": PyAMGSA,
+    "pyamg_rs": PyAMGRugeStuben,
+    "cg_jacobi": CGJacobi,
+    "cg_ilu": CGILU,
+    "bicgstab_jacobi": BiCGStabJacobi,
+    "bicgstab_ilu": BiCGStabILU,
+    "gmres_jacobi": GMRESJacobi,
+    "gmres_ilu": GMRESILU,
+    "direct": Direct,
+}
+"""The built-in solvers by registry name (mirrors the entry points in pyproject.toml)."""

@@ -1,0 +1,284 @@
+"""The four plugin interfaces of sphlab: kernels, Laplacians, linear solvers and scenes.
+
+Each interface is a small abstract base class with class-level metadata. Constructors
+take explicit keyword parameters only, so a YAML mapping maps 1:1 onto a plugin and
+:meth:`Plugin.get_params` can record them in dataset attributes.
+"""
+
+from __future__ import annotations
+
+import inspect
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = [
+    "Plugin",
+    "Kernel",
+    "Laplacian",
+    "PoissonSystem",
+    "Solver",
+    "SolveInfo",
+    "Scene",
+    "SceneSetup",
+    "Side",
+]
+
+
+class Plugin(ABC):
+    """Common base: metadata, and parameters introspected from ``__init__``.
+
+    Subclasses store every constructor argument under an attribute of the same name
+    (the scikit-learn convention), so ``get_params`` can read them back.
+    """
+
+    #: short registry name (set by the entry point; informative only)
+    name: ClassVar[str] = ""
+    #: one-line description shown by ``sphlab plugins``
+    description: ClassVar[str] = ""
+
+    @classmethod
+    def param_defaults(cls) -> dict[str, Any]:
+        """Keyword parameters of ``__init__`` and their defaults (``inspect.Parameter.empty``
+        when required)."""
+        sig = inspect.signature(cls.__init__)
+        out: dict[str, Any] = {}
+        for pname, p in sig.parameters.items():
+            if pname == "self" or p.kind in (p.VAR_KEYWORD, p.VAR_POSITIONAL):
+                continue
+            out[pname] = p.default
+        return out
+
+    def get_params(self) -> dict[str, Any]:
+        """Current values of the constructor parameters."""
+        return {k: getattr(self, k) for k in self.param_defaults()}
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
+        return f"{type(self).__name__}({args})"
+
+
+# --------------------------------------------------------------------------- kernels
+class Kernel(Plugin):
+    """A radially symmetric 2D smoothing kernel W(r, h) with compact support.
+
+    ``support`` is the support radius in units of h: W(r, h) = 0 for r >= support * h.
+    All functions are vectorised over ``r`` (same units as ``h``); W has units 1/length^2.
+    """
+
+    support: ClassVar[float] = 2.0
+    dim: ClassVar[int] = 2
+    #: whether d2W_dr2 is implemented (needed by the kernel-second-derivative Laplacian)
+    has_second_derivative: ClassVar[bool] = True
+
+    def radius(self, h: float) -> float:
+        """Support radius support * h (length)."""
+        return self.support * h
+
+    @abstractmethod
+    def W(self, r: np.ndarray, h: float) -> np.ndarray:
+        """Kernel value W(r, h) (1/length^2)."""
+
+    @abstractmethod
+    def dW_dr(self, r: np.ndarray, h: float) -> np.ndarray:
+        """Radial derivative dW/dr (1/length^3); zero at r = 0."""
+
+    def d2W_dr2(self, r: np.ndarray, h: float) -> np.ndarray:
+        """Second radial derivative d2W/dr2 (1/length^4)."""
+        raise NotImplementedError(f"{type(self).__name__} has no second derivative")
+
+    def grad_W(self, r_ij: np.ndarray, r: np.ndarray, h: float) -> np.ndarray:
+        """Gradient with respect to x_i of W(|x_i - x_j|, h): dW/dr * r_ij / |r_ij|.
+
+        ``r_ij`` has shape (n, 2), ``r`` = |r_ij| shape (n,). Returns shape (n, 2).
+        """
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f = np.where(r > 0, self.dW_dr(r, h) / r, 0.0)
+        return r_ij * f[:, None]
+
+    def laplacian_W(self, r: np.ndarray, h: float) -> np.ndarray:
+        """2D Laplacian of W: W'' + W'/r (1/length^4)."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f = np.where(r > 0, self.dW_dr(r, h) / np.where(r > 0, r, 1.0), 0.0)
+        return self.d2W_dr2(r, h) + f
+
+
+# --------------------------------------------------------------------------- Laplacians
+@dataclass
+class PoissonSystem:
+    """The discrete operator L approximating div((1/rho) grad p) on the fluid particles.
+
+    ``L`` is an (N, N) sparse matrix such that (L p)_i approximates the operator at
+    particle i (ghost contributions already folded onto their source particles).
+    ``row_weights`` w are positive weights (particle volumes) such that diag(w) L is
+    symmetric when ``symmetric`` is True. ``neumann`` is True when the null space of L
+    is the constant vector (a closed box, pure Neumann).
+    """
+
+    L: sp.csr_matrix
+    row_weights: np.ndarray
+    symmetric: bool = True
+    neumann: bool = True
+
+
+class Laplacian(Plugin):
+    """Assembles the pressure Poisson matrix from neighbour geometry, mass and density."""
+
+    #: whether diag(volume) * L is symmetric (checked by the contract suite)
+    symmetric: ClassVar[bool] = True
+    #: whether -diag(volume) * L is positive semi-definite (an M-matrix)
+    definite: ClassVar[bool] = True
+    #: observed order of convergence on lattices declared by the plugin (for the contract
+    #: suite: the error of a quadratic field's Laplacian must fall at least this fast)
+    expected_order: ClassVar[float] = 0.0
+
+    @abstractmethod
+    def pair_coefficients(self, pairs: Any, m: np.ndarray, rho: np.ndarray) -> np.ndarray:
+        """Coefficient a_ij of each directed pair so that (L p)_i = sum_j a_ij (p_j - p_i).
+
+        ``pairs`` is a :class:`sphlab.neighbours.Pairs`; ``m`` and ``rho`` are the mass and
+        density of every point (fluid then images, indexed like ``pairs.j``).
+        """
+
+    def row_weights(self, m: np.ndarray, rho: np.ndarray) -> np.ndarray:
+        """Positive weights w (fluid particles) making diag(w) L symmetric: by default the
+        particle volumes m / rho."""
+        return m / rho
+
+    def assemble(self, pairs: Any, m: np.ndarray, rho: np.ndarray) -> PoissonSystem:
+        """Build the sparse operator L on the fluid particles, images folded onto their
+        sources (an image carries its source's pressure)."""
+        a_ij = self.pair_coefficients(pairs, m, rho)
+        n = pairs.n_fluid
+        col = pairs.src[pairs.j]
+        diag = np.bincount(pairs.i, weights=a_ij, minlength=n)
+        L = sp.csr_matrix((a_ij, (pairs.i, col)), shape=(n, n)) - sp.diags(diag, format="csr")
+        L.sum_duplicates()
+        w = self.row_weights(m[:n], rho[:n])
+        return PoissonSystem(L=L.tocsr(), row_weights=w, symmetric=self.symmetric)
+
+
+# --------------------------------------------------------------------------- solvers
+@dataclass
+class SolveInfo:
+    """What a linear solve reports. ``info`` follows SciPy: 0 converged, >0 not converged
+    after that many iterations, <0 breakdown or illegal input."""
+
+    info: int
+    iterations: int
+    residual: float
+    setup_seconds: float = 0.0
+    solve_seconds: float = 0.0
+    converged: bool = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.converged = self.info == 0
+
+
+class Solver(Plugin):
+    """Solves A x = b with A symmetric positive (semi-)definite, SciPy style.
+
+    ``setup(A)`` prepares (preconditioner, hierarchy, factorisation) and may be reused
+    for several right-hand sides; ``solve(A, b, x0, rtol, maxiter)`` returns ``(x, info)``
+    with ``info`` a :class:`SolveInfo`. When ``nullspace`` is given (the constant vector
+    of a pure-Neumann system), the solver must return the solution orthogonal to it, for
+    a right-hand side projected onto the range of A.
+    """
+
+    #: the solver needs a symmetric matrix (CG and friends)
+    requires_symmetric: ClassVar[bool] = False
+    #: iterative (reports iterations) or direct
+    iterative: ClassVar[bool] = True
+
+    def __init__(self, rtol: float = 1e-8, maxiter: int = 500) -> None:
+        self.rtol = rtol
+        self.maxiter = maxiter
+
+    @abstractmethod
+    def setup(self, A: sp.spmatrix) -> float:
+        """Prepare for solving with A; returns the set-up time in seconds."""
+
+    @abstractmethod
+    def solve(
+        self,
+        A: sp.spmatrix,
+        b: np.ndarray,
+        x0: np.ndarray | None = None,
+        rtol: float | None = None,
+        maxiter: int | None = None,
+        nullspace: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, SolveInfo]:
+        """Solve A x = b; ``rtol``/``maxiter`` default to the constructor's values."""
+
+
+# --------------------------------------------------------------------------- scenes
+@dataclass
+class Side:
+    """Boundary condition on one side of a box.
+
+    kind: ``no_slip`` (ghost velocity = wall velocity), ``free_slip`` (mirrored normal
+    velocity), ``periodic``. ``velocity`` is the wall's tangential velocity (length/time).
+    """
+
+    kind: str = "no_slip"
+    velocity: float = 0.0
+
+
+@dataclass
+class SceneSetup:
+    """Everything a scene hands to the solver at t = 0 (SI-like consistent units).
+
+    Arrays are per particle: x (N, 2) positions, v (N, 2) velocities, m (N,) masses,
+    rho (N,) rest densities, mu (N,) viscosities, phase (N,) integer phase labels.
+    ``bounds`` = (x_min, x_max, y_min, y_max) of the box; ``sides`` maps
+    left/right/bottom/top to a :class:`Side`. ``gravity`` is the body acceleration
+    vector (length/time^2) or None when the scene has no body force.
+    """
+
+    x: np.ndarray
+    v: np.ndarray
+    m: np.ndarray
+    rho: np.ndarray
+    mu: np.ndarray
+    phase: np.ndarray
+    bounds: tuple[float, float, float, float]
+    sides: dict[str, Side]
+    gravity: np.ndarray | None = None
+    dx: float = 0.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return len(self.m)
+
+
+class Scene(Plugin):
+    """Places particles, sets initial fields, declares walls and body forces.
+
+    Scenes may add their own diagnostics (``diagnostics``) and figures (``figures``).
+    """
+
+    #: defaults for the run configuration when the YAML does not set them
+    defaults: ClassVar[dict[str, Any]] = {}
+    #: overrides applied by ``--quick``
+    quick: ClassVar[dict[str, Any]] = {}
+
+    @abstractmethod
+    def build(self, n: int, viscosity: float, gravity: float, seed: int = 0) -> SceneSetup:
+        """Particles and initial fields for a target count ``n``."""
+
+    def diagnostics(self, state: Any, setup: SceneSetup) -> dict[str, float]:
+        """Scene-specific scalar diagnostics of the current state (recorded over time);
+        ``state`` has x, v, p, t (see :class:`sphlab.stepper.State`)."""
+        return {}
+
+    def diagnostic_attrs(self) -> dict[str, dict[str, str]]:
+        """``units``/``long_name`` for each diagnostic name."""
+        return {}
+
+    def figures(self, ds: Any, outdir: Any) -> list[Any]:
+        """Draw the scene's figures from a run dataset; returns the written paths."""
+        return []

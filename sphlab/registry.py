@@ -1,0 +1,119 @@
+"""Plugin lookup through entry points, in the manner of xarray's backends.
+
+One entry-point group per interface (``sphlab.kernels``, ``sphlab.laplacians``,
+``sphlab.solvers``, ``sphlab.scenes``). Lookup is cached; an unknown name raises
+:class:`UnknownPluginError` listing the installed ones; a third-party plugin that fails
+to import only warns. ``module:Class`` loads a class directly.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import warnings
+from importlib.metadata import entry_points
+
+from .interfaces import Kernel, Laplacian, Plugin, Scene, Solver
+
+GROUPS: dict[str, type[Plugin]] = {
+    "kernels": Kernel,
+    "laplacians": Laplacian,
+    "solvers": Solver,
+    "scenes": Scene,
+}
+
+#: config section name -> registry group
+SECTION_GROUP = {"kernel": "kernels", "laplacian": "laplacians", "solver": "solvers",
+                 "scene": "scenes"}
+
+
+class PluginError(ValueError):
+    """A plugin could not be found or loaded."""
+
+
+class UnknownPluginError(PluginError):
+    def __init__(self, group: str, name: str, available: list[str]):
+        self.group, self.name, self.available = group, name, available
+        super().__init__(
+            f"unknown {group[:-1]} {name!r}; installed {group}: {', '.join(available)} "
+            f"(or give module:Class)"
+        )
+
+
+def _check_group(group: str) -> None:
+    if group not in GROUPS:
+        raise PluginError(f"unknown plugin group {group!r}; groups: {', '.join(GROUPS)}")
+
+
+@functools.cache
+def _entry_points(group: str) -> dict[str, object]:
+    return {ep.name: ep for ep in entry_points(group=f"sphlab.{group}")}
+
+
+@functools.cache
+def list_plugins(group: str) -> dict[str, type[Plugin]]:
+    """Every loadable plugin of a group, name -> class (broken ones warn and are skipped)."""
+    _check_group(group)
+    out: dict[str, type[Plugin]] = {}
+    for name, ep in sorted(_entry_points(group).items()):
+        try:
+            cls = ep.load()
+        except Exception as exc:  # a broken third-party plugin must not crash sphlab
+            warnings.warn(f"sphlab: {group} plugin {name!r} ({ep.value}) failed to load: "
+                          f"{exc!r}", RuntimeWarning, stacklevel=2)
+            continue
+        if not (isinstance(cls, type) and issubclass(cls, GROUPS[group])):
+            warnings.warn(f"sphlab: {group} plugin {name!r} ({ep.value}) is not a "
+                          f"{GROUPS[group].__name__} subclass; ignored",
+                          RuntimeWarning, stacklevel=2)
+            continue
+        out[name] = cls
+    return out
+
+
+def _load_path(group: str, spec: str) -> type[Plugin]:
+    mod_name, _, attr = spec.partition(":")
+    try:
+        obj = importlib.import_module(mod_name)
+        for part in attr.split("."):
+            obj = getattr(obj, part)
+    except (ImportError, AttributeError) as exc:
+        raise PluginError(f"cannot load {group[:-1]} {spec!r}: {exc}") from exc
+    if not (isinstance(obj, type) and issubclass(obj, GROUPS[group])):
+        raise PluginError(f"{spec!r} is not a {GROUPS[group].__name__} subclass")
+    return obj
+
+
+def get_plugin_class(group: str, name: str) -> type[Plugin]:
+    """The plugin class registered as ``name`` in ``group``, or loaded from ``module:Class``."""
+    _check_group(group)
+    if ":" in name:
+        return _load_path(group, name)
+    plugins = list_plugins(group)
+    if name not in plugins:
+        raise UnknownPluginError(group, name, sorted(plugins))
+    return plugins[name]
+
+
+def plugin_name(obj: Plugin | type[Plugin]) -> str:
+    """The registry name of a plugin instance or class (or module:Class when unregistered)."""
+    cls = obj if isinstance(obj, type) else type(obj)
+    for group, base in GROUPS.items():
+        if issubclass(cls, base):
+            for name, c in list_plugins(group).items():
+                if c is cls:
+                    return name
+    return f"{cls.__module__}:{cls.__qualname__}"
+
+
+def create(group: str, name: str, **params) -> Plugin:
+    """Instantiate a plugin with keyword parameters, checking them against its signature."""
+    cls = get_plugin_class(group, name)
+    accepted = cls.param_defaults()
+    unknown = sorted(set(params) - set(accepted))
+    if unknown:
+        raise PluginError(
+            f"{group[:-1]} {name!r} has no parameter {', '.join(map(repr, unknown))}; "
+            f"accepted: {', '.join(accepted) or '(none)'}"
+        )
+    return cls(**params)

@@ -1,0 +1,248 @@
+"""The projection ISPH time step: the chapter's Algorithm 1.
+
+1. x* = x^t + dt v^t                                    (predict positions)
+2. v* = v^t + dt [Morris viscosity + g]                 (intermediate velocity)
+3. Dirichlet wall condition on v* (ghosts; optional boundary layer)
+4. L p = (div v*) / dt, L ~ div((1/rho) grad p)         (pressure Poisson equation)
+5. solve (singular pure-Neumann system: p up to a constant)
+6. v^{t+1} = v* - dt (1/rho) grad p                     (projection)
+7. x^{t+1} = x^t + dt (v^t + v^{t+1}) / 2              (trapezoidal move)
+
+The operators of steps 2-6 are evaluated on one set of neighbour pairs per step, built on
+the predicted positions x* (``geometry: predicted``, the reason step 1 exists) or on x^t
+(``geometry: current``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import operators as op
+from .interfaces import Kernel, Laplacian, SceneSetup, Solver
+from .neighbours import Images, Pairs, build_pairs, make_images
+
+
+@dataclass
+class Numerics:
+    """Discretisation choices that are not plugins (see the README for each)."""
+
+    divergence_weight: str = "volume"  # volume: m_j/rho_j; mass: m_j (chapter's literal)
+    pressure_gradient: str = "difference"  # difference | symmetric
+    ghost_velocity: str = "wall"  # wall (chapter) | mirror (2 v_wall - v_j)
+    boundary_layer: float = 0.0  # Dirichlet ramp thickness in units of dx; 0 = off
+    viscosity_eta: float = 0.01  # eta^2 = viscosity_eta * h^2 in the Morris term
+    geometry: str = "predicted"  # predicted | current
+    two_phase: str = "auto"  # auto: uniform-property fast path when possible | always
+    shifting: str = "none"  # none | xu | fickian
+    shifting_coefficient: float = 0.0  # 0 = method default
+
+
+@dataclass
+class State:
+    """Particle state: positions x (N,2), velocities v (N,2), pressure p (N,), time t."""
+
+    x: np.ndarray
+    v: np.ndarray
+    p: np.ndarray
+    t: float = 0.0
+    step: int = 0
+
+
+@dataclass
+class StepReport:
+    """What one step measured (SI-like units; seconds for timings)."""
+
+    divergence_before: float = 0.0
+    divergence_after: float = 0.0
+    density_error: float = 0.0
+    solver_iterations: int = 0
+    solver_residual: float = 0.0
+    solver_converged: bool = True
+    solver_info: int = 0
+    setup_seconds: float = 0.0
+    solver_seconds: float = 0.0
+    neighbour_seconds: float = 0.0
+    operator_seconds: float = 0.0
+    step_seconds: float = 0.0
+    n_pairs: int = 0
+    n_images: int = 0
+    n_reflected: int = 0
+    max_outside: float = 0.0  # deepest wall crossing this step (units of dx)
+    extra: dict = field(default_factory=dict)
+
+
+class ISPHStepper:
+    """Advances a :class:`State` by one projection step with the chosen plugins."""
+
+    def __init__(self, setup: SceneSetup, kernel: Kernel, laplacian: Laplacian,
+                 solver: Solver, dt: float, h: float, numerics: Numerics | None = None
+                 ) -> None:
+        self.setup = setup
+        self.kernel = kernel
+        self.laplacian = laplacian
+        self.solver = solver
+        self.dt = float(dt)
+        self.h = float(h)
+        self.num = numerics or Numerics()
+        self.m = np.asarray(setup.m, dtype=float)
+        self.rho = np.asarray(setup.rho, dtype=float)
+        self.mu = np.asarray(setup.mu, dtype=float)
+        self.V = self.m / self.rho
+        self.gravity = None if setup.gravity is None else np.asarray(setup.gravity, float)
+        if self.gravity is not None and not np.any(self.gravity):
+            self.gravity = None  # a scene without body force assembles none
+        self.uniform = (self.num.two_phase == "auto" and np.ptp(self.rho) == 0
+                        and np.ptp(self.mu) == 0)
+        self.W0 = float(kernel.W(np.zeros(1), self.h)[0])
+        self.r_c = kernel.radius(self.h)
+        self.ones = np.ones(setup.n)
+        self.last_pairs: Pairs | None = None
+
+    # ------------------------------------------------------------------ pieces
+    def images(self, x: np.ndarray) -> Images:
+        return make_images(x, self.setup.bounds, self.setup.sides, self.r_c,
+                           self.num.ghost_velocity)
+
+    def pairs(self, x: np.ndarray) -> Pairs:
+        """Neighbour pairs (with images) at positions x."""
+        return build_pairs(self.images(x), self.kernel, self.h)
+
+    def _all(self, pairs: Pairs, q: np.ndarray) -> np.ndarray:
+        return pairs.images.scalar(q)
+
+    def viscous_acceleration(self, pairs: Pairs, v: np.ndarray) -> np.ndarray:
+        """Morris viscous term (length/time^2)."""
+        v_all = pairs.images.velocity(v)
+        eta2 = self.num.viscosity_eta * self.h**2
+        if self.uniform:
+            # one fluid: m_j (mu_i + mu_j)/(rho_i rho_j) = 2 mu m / rho^2, a scalar
+            r2 = pairs.r**2
+            c = (2.0 * self.mu[0] * self.m[0] / self.rho[0] ** 2) * pairs.F * r2 / (r2 + eta2)
+            return pairs.sum_i(c[:, None] * (v_all[pairs.i] - v_all[pairs.j]))
+        return op.morris_viscosity(pairs, v_all, self._all(pairs, self.m),
+                                   self._all(pairs, self.rho), self._all(pairs, self.mu),
+                                   eta2)
+
+    def divergence(self, pairs: Pairs, v: np.ndarray) -> np.ndarray:
+        """SPH difference divergence of a fluid velocity field (1/time)."""
+        w = self.V if self.num.divergence_weight == "volume" else self.m
+        return op.divergence(pairs, pairs.images.velocity(v), self._all(pairs, w))
+
+    def pressure_acceleration(self, pairs: Pairs, p: np.ndarray) -> np.ndarray:
+        """(1/rho) grad p (length/time^2), images carrying their source's pressure."""
+        p_all = self._all(pairs, p)
+        if self.num.pressure_gradient == "symmetric":
+            return op.gradient_symmetric(pairs, p_all, self._all(pairs, self.m),
+                                         self._all(pairs, self.rho))
+        return op.gradient(pairs, p_all, self._all(pairs, self.V)) / self.rho[:, None]
+
+    def boundary_layer(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The chapter's Dirichlet "boundary layer": inside a layer of thickness
+        delta = boundary_layer * dx next to a no-slip wall the velocity ramps linearly from
+        the wall velocity to the free-stream value (METHOD.md step 3; the ramp shape is
+        the chapter's open point, linear is used)."""
+        delta = self.num.boundary_layer * self.setup.dx
+        if delta <= 0:
+            return v
+        x0, x1, y0, y1 = self.setup.bounds
+        v = v.copy()
+        for name, d, t_axis in (("left", x[:, 0] - x0, 1), ("right", x1 - x[:, 0], 1),
+                                ("bottom", x[:, 1] - y0, 0), ("top", y1 - x[:, 1], 0)):
+            side = self.setup.sides[name]
+            if side.kind != "no_slip":
+                continue
+            s = np.clip(d / delta, 0.0, 1.0)[:, None]
+            wall = np.zeros(2)
+            wall[t_axis] = side.velocity
+            v = wall + s * (v - wall)
+        return v
+
+    def reflect_into_box(self, x: np.ndarray) -> tuple[np.ndarray, int, float]:
+        """Mirror particles that crossed a wall back inside (periodic sides wrap);
+        returns (x, how many crossed, the deepest crossing in units of dx)."""
+        x0, x1, y0, y1 = self.setup.bounds
+        x = x.copy()
+        count = 0
+        depth = 0.0
+        for axis, lo, hi, s_lo, s_hi in ((0, x0, x1, "left", "right"),
+                                         (1, y0, y1, "bottom", "top")):
+            c = x[:, axis]
+            if self.setup.sides[s_lo].kind == "periodic":
+                x[:, axis] = lo + np.mod(c - lo, hi - lo)
+                continue
+            below, above = c < lo, c > hi
+            count += int(below.sum() + above.sum())
+            if count:
+                depth = max(depth, float(np.max(lo - c, initial=0.0)),
+                            float(np.max(c - hi, initial=0.0)))
+            c[below] = 2 * lo - c[below]
+            c[above] = 2 * hi - c[above]
+        return x, count, depth / self.setup.dx
+
+    # ------------------------------------------------------------------ the step
+    def step(self, state: State) -> StepReport:
+        """Advance ``state`` in place by dt; returns what the step measured."""
+        t_start = time.perf_counter()
+        rep = StepReport()
+        dt = self.dt
+        x_n, v_n = state.x, state.v
+
+        # 1. predict positions
+        x_star = x_n + dt * v_n
+        t0 = time.perf_counter()
+        pairs = self.pairs(x_star if self.num.geometry == "predicted" else x_n)
+        rep.neighbour_seconds = time.perf_counter() - t0
+        rep.n_pairs, rep.n_images = len(pairs.i), pairs.images.n_images
+
+        t0 = time.perf_counter()
+        # 2. intermediate velocity: viscosity (+ body force when the scene has one)
+        a = self.viscous_acceleration(pairs, v_n) if np.any(self.mu) else 0.0
+        v_star = v_n + dt * a
+        if self.gravity is not None:
+            v_star = v_star + dt * self.gravity
+        # 3. Dirichlet wall condition (ghosts carry the wall velocity; optional layer)
+        v_star = self.boundary_layer(x_star, v_star)
+        # 4. pressure Poisson equation  L p = div(v*) / dt
+        div_star = self.divergence(pairs, v_star)
+        system = self.laplacian.assemble(pairs, self._all(pairs, self.m),
+                                         self._all(pairs, self.rho))
+        w = system.row_weights
+        K = (-(system.L.multiply(w[:, None]))).tocsr()  # symmetric positive semi-definite
+        f = -w * div_star / dt
+        rep.operator_seconds = time.perf_counter() - t0
+
+        # 5. solve (pure Neumann: the constant is the null space)
+        x0 = state.p if state.p is not None and len(state.p) == len(f) else None
+        p, info = self.solver.solve(K, f, x0=x0, nullspace=self.ones)
+        rep.setup_seconds, rep.solver_seconds = info.setup_seconds, info.solve_seconds
+        rep.solver_iterations, rep.solver_residual = info.iterations, info.residual
+        rep.solver_converged, rep.solver_info = info.converged, info.info
+
+        t0 = time.perf_counter()
+        # 6. projection
+        v_new = v_star - dt * self.pressure_acceleration(pairs, p)
+        # 7. trapezoidal move
+        x_new = x_n + 0.5 * dt * (v_n + v_new)
+        x_new, rep.n_reflected, rep.max_outside = self.reflect_into_box(x_new)
+
+        # diagnostics on the same pairs
+        rep.divergence_before = op.rms(div_star)
+        rep.divergence_after = op.rms(self.divergence(pairs, v_new))
+        rho_sum = op.summation_density(pairs, self._all(pairs, self.m), self.W0)
+        rep.density_error = float(np.max(np.abs(rho_sum / self.rho - 1.0)))
+        rep.operator_seconds += time.perf_counter() - t0
+
+        self.last_pairs = pairs
+        if self.num.shifting != "none":
+            from .shifting import shift
+
+            x_new, v_new = shift(self, x_new, v_new, dt)
+
+        state.x, state.v, state.p = x_new, v_new, p
+        state.t += dt
+        state.step += 1
+        rep.step_seconds = time.perf_counter() - t_start
+        return rep
