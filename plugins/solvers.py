@@ -600,37 +600,68 @@ class Direct(_BaseSolver):
     orthogonal to n of ``A x = P b``. The diagonal of A is never perturbed. ``setup``
     already factorises the bordered system with the constant vector when A annihilates
     constants, so a Neumann solve with ``nullspace=ones`` reuses it. A factorisation is
-    only reused for the very same matrix. ``refine`` steps of iterative refinement are
-    taken when the residual is above rtol (reported as iterations).
+    only reused for the very same matrix (same pattern and values). ``refine`` steps of
+    iterative refinement are taken while the residual is above rtol (reported as
+    iterations).
+
+    ``symmetric_mode`` (default, for symmetric or nearly symmetric A): minimum-degree
+    ordering of A^T + A, SuperLU SymmetricMode and threshold pivoting 0.01; the bordered
+    system is pre-permuted with the ordering of A alone and its dense border row and
+    column put last (ordering the bordered matrix directly is several times slower).
+    ``symmetric_mode=False``: SuperLU defaults (COLAMD, partial pivoting).
     """
 
     description: ClassVar[str] = "sparse direct LU (SuperLU); bordered system for a null space"
     requires_symmetric: ClassVar[bool] = False
     iterative: ClassVar[bool] = False
 
-    def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500, permc_spec: str = "COLAMD",
+    def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500, symmetric_mode: bool = True,
                  refine: int = 2) -> None:
         super().__init__(rtol=rtol, maxiter=maxiter)
-        self.permc_spec = permc_spec
+        self.symmetric_mode = symmetric_mode
         self.refine = refine
         self._A: sp.csr_matrix | None = None
         self._lu: Any = None
         self._lu_n: np.ndarray | None = None  # unit null vector of the bordered factor
+        self._perm: np.ndarray | None = None  # symmetric pre-permutation of the system
         self._lu_error: str | None = None
 
+    def _splu_kw(self) -> dict[str, Any]:
+        if self.symmetric_mode:
+            return {"permc_spec": "MMD_AT_PLUS_A", "diag_pivot_thresh": 0.01,
+                    "options": {"SymmetricMode": True}}
+        return {"permc_spec": "COLAMD"}
+
+    @staticmethod
+    def _ordering(A: sp.csr_matrix) -> np.ndarray:
+        """A symmetric fill-reducing ordering of A (minimum degree on A^T + A), taken from
+        a cheap SuperLU ILU of a shifted copy (only its pattern matters)."""
+        n = A.shape[0]
+        shift = max(float(np.abs(A.diagonal()).max(initial=0.0)), 1.0)
+        B = (abs(A) + shift * sp.identity(n, format="csr")).tocsc()
+        ilu = sla.spilu(B, drop_tol=1.0, fill_factor=1, permc_spec="MMD_AT_PLUS_A",
+                        diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+        return np.argsort(ilu.perm_c)
+
     def _factor(self, A: sp.csr_matrix, unit: np.ndarray | None) -> None:
-        self._lu, self._lu_n, self._lu_error = None, unit, None
-        if unit is None:
-            K = A.tocsc()
-        else:
+        self._lu, self._lu_n, self._perm, self._lu_error = None, unit, None, None
+        kw = self._splu_kw()
+        try:
+            if unit is None:
+                self._lu = sla.splu(A.tocsc(), **kw)
+                return
             d = np.abs(A.diagonal())
             scale = float(d.max(initial=0.0)) or 1.0
             nv = (scale * unit).reshape(-1, 1)
-            K = sp.bmat([[A, sp.csr_matrix(nv)], [sp.csr_matrix(nv.T), None]], format="csc")
-        try:
-            self._lu = sla.splu(K, permc_spec=self.permc_spec)
+            K = sp.bmat([[A, sp.csr_matrix(nv)], [sp.csr_matrix(nv.T), None]], format="csr")
+            if self.symmetric_mode:
+                p = np.concatenate([self._ordering(A), [A.shape[0]]])
+                K = K[p][:, p]
+                kw["permc_spec"] = "NATURAL"
+                self._perm = p
+            self._lu = sla.splu(K.tocsc(), **kw)
         except RuntimeError as exc:  # exactly singular
-            self._lu_error = str(exc)
+            self._lu, self._perm, self._lu_error = None, None, str(exc)
 
     def _setup(self, A: sp.csr_matrix) -> None:
         self._A = A
@@ -664,7 +695,12 @@ class Direct(_BaseSolver):
         n = r.shape[0]
         if self._lu_n is None:
             return self._lu.solve(r)
-        return self._lu.solve(np.concatenate([r, [0.0]]))[:n]
+        rhs = np.concatenate([r, [0.0]])
+        if self._perm is None:
+            return self._lu.solve(rhs)[:n]
+        y = np.empty(n + 1)
+        y[self._perm] = self._lu.solve(rhs[self._perm])
+        return y[:n]
 
     def _run(self, A, b, x0, rtol, maxiter, proj):
         if self._lu is None:

@@ -279,6 +279,7 @@ class Scene(Plugin):
         """``units``/``long_name`` for each diagnostic name."""
         return {}
 
-    def figures(self, ds: Any, outdir: Any) -> list[Any]:
-        """Draw the scene's figures from a run dataset; returns the written paths."""
+    def figures(self, ds: Any, outdir: Any, stem: str = "run") -> list[Any]:
+        """Draw the scene's figures from a run dataset into ``outdir`` (file names start
+        with ``stem``); returns the written paths."""
         return []

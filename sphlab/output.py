@@ -102,7 +102,7 @@ def run_dataset(sim) -> xr.Dataset:
             attrs[f"{group}_{k}"] = _attr(v)
     attrs.update(versions())
     for k, v in sim.setup.extra.items():
-        attrs[f"scene_{k}"] = _attr(v)
+        attrs[f"setup_{k}"] = _attr(v)
     return xr.Dataset(data_vars, coords=coords, attrs=attrs)
 
 

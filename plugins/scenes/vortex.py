@@ -58,3 +58,37 @@ class VortexSpindown(Scene):
         E = 1/2 rho omega^2 int (x-c)^2 + (y-c)^2 dA = rho omega^2 L^4 / 12."""
         rho = self.rho0 if rho0 is None else rho0
         return rho * self.omega**2 * self.length**4 / 12.0
+
+    # figures of the chapter
+    def figures(self, ds, outdir, stem="run"):
+        from pathlib import Path
+
+        from sphlab.plotting import particle_maps, vectors_and_streamlines
+
+        outdir = Path(outdir)
+        t_end = float(ds["snapshot_time"].values[-1]) if ds.sizes["snapshot"] else 0.0
+        times = [t for t in (0, 2, 5, 10, 15, 20) if t <= t_end + 1e-9] or [0.0]
+        if t_end not in times:
+            times.append(t_end)
+        paths = [particle_maps(ds, times, outdir / f"{stem}_speed_maps.png",
+                               title="speed |v| (Figs. 7.4 / 7.6)")]
+        L = self.length
+        t_zoom = 10.0 if t_end >= 10.0 else t_end
+        paths.append(vectors_and_streamlines(
+            ds, t_zoom, outdir / f"{stem}_corner.png", region=(0.75 * L, L, 0.0, 0.25 * L),
+            title=f"lower-right corner, t = {t_zoom:g} s (Fig. 7.5)"))
+        return paths
+
+
+def corner_reversal(x: np.ndarray, v: np.ndarray, length: float = 1.0,
+                    band: float = 0.04) -> tuple[float, float]:
+    """Mean wall-parallel velocity u along the bottom wall (y < band L) in the middle
+    (0.4 L < x < 0.6 L) and next to the lower-right corner (0.88 L < x < 0.97 L).
+
+    The main clockwise vortex drives u < 0 along the bottom; a secondary corner vortex
+    shows up as u > 0 near the corner (the flow along the wall reverses direction)."""
+    L = length
+    near = x[:, 1] < band * L
+    mid = near & (x[:, 0] > 0.4 * L) & (x[:, 0] < 0.6 * L)
+    corner = near & (x[:, 0] > 0.88 * L) & (x[:, 0] < 0.97 * L)
+    return float(np.mean(v[mid, 0])), float(np.mean(v[corner, 0]))

@@ -1,0 +1,197 @@
+"""The ``sphlab`` command line (see INTERFACE.md).
+
+Exit codes: 0 success, 1 the run diverged / the solver failed / a check failed,
+2 bad input (nothing written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import sys
+from pathlib import Path
+
+EXIT_OK, EXIT_DIVERGED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # argparse's own errors are bad input too
+        self.print_usage(sys.stderr)
+        print(f"sphlab: error: {message}", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT)
+
+
+def _bad(msg: str) -> int:
+    print(f"sphlab: error: {msg}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+# --------------------------------------------------------------------------- run
+def cmd_run(args: argparse.Namespace) -> int:
+    from . import config as C
+    from .output import write_atomic
+    from .registry import PluginError
+    from .simulation import BadInitialState, Simulation
+
+    try:
+        overrides = C.parse_set(args.set)
+        cfg = C.load(args.config, overrides, quick=args.quick)
+    except C.ConfigError as exc:
+        return _bad(str(exc))
+    out = Path(args.output) if args.output else Path("out") / (
+        Path(args.config).stem + ("_quick" if args.quick else "") + ".nc")
+    if out.suffix != ".nc":
+        return _bad(f"-o {str(out)!r}: the run dataset must end in .nc")
+    try:
+        sim = Simulation(cfg)
+    except (BadInitialState, PluginError, ValueError) as exc:
+        return _bad(str(exc))
+    print(f"sphlab run: {cfg.scene.name}, {sim.setup.n} particles, dt = {cfg.time.dt}, "
+          f"t_end = {cfg.time.t_end}, kernel {cfg.kernel.name}, laplacian "
+          f"{cfg.laplacian.name}, solver {cfg.solver.name}", file=sys.stderr)
+    status = sim.run(progress=None if not args.no_progress else False)
+    ds = sim.dataset()
+    write_atomic(ds, out)
+    print(f"wrote {out}", file=sys.stderr)
+    if not args.no_plots:
+        from .plotting import run_figures
+
+        for p in run_figures(ds, out.parent, out.stem):
+            print(f"wrote {p}", file=sys.stderr)
+    ms = ds.attrs["median_step_seconds"] * 1e3
+    it = ds["solver_iterations"].values[1:]
+    print(f"status: {status.status}{' (' + status.reason + ')' if status.reason else ''}; "
+          f"t = {sim.state.t:.4g} s after {sim.state.step} steps; median step "
+          f"{ms:.1f} ms; solver iterations median {float(_median(it)):.0f}; "
+          f"max speed {float(ds['max_speed'].values[-1]):.5g}")
+    if status.status == "interrupted":
+        print("interrupted: the dataset holds the run up to now", file=sys.stderr)
+        return 130
+    return EXIT_OK if status.status == "ok" else EXIT_DIVERGED
+
+
+def _median(a):
+    import numpy as np
+
+    return np.median(a) if len(a) else 0.0
+
+
+# --------------------------------------------------------------------------- plugins
+def cmd_plugins(args: argparse.Namespace) -> int:
+    from . import registry
+
+    groups = [args.group] if args.group else list(registry.GROUPS)
+    for g in groups:
+        if g not in registry.GROUPS:
+            return _bad(f"unknown plugin group {g!r}; groups: {', '.join(registry.GROUPS)}")
+    for g in groups:
+        print(f"{g}:")
+        for name, cls in registry.list_plugins(g).items():
+            params = ", ".join(
+                f"{k}={'(required)' if v is inspect.Parameter.empty else repr(v)}"
+                for k, v in cls.param_defaults().items())
+            print(f"  {name:26s} {cls.description}")
+            print(f"  {'':26s} parameters: {params or '(none)'}")
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- plot
+def cmd_plot(args: argparse.Namespace) -> int:
+    import xarray as xr
+
+    from .plotting import run_figures, time_series
+
+    paths = [Path(p) for p in args.datasets]
+    for p in paths:
+        if not p.is_file():
+            return _bad(f"{str(p)!r} does not exist")
+    datasets = []
+    for p in paths:
+        try:
+            datasets.append(xr.load_dataset(p))
+        except Exception as exc:
+            return _bad(f"{str(p)!r} is not a readable netCDF dataset: {exc}")
+    outdir = Path(args.output) if args.output else paths[0].parent
+    for p, ds in zip(paths, datasets, strict=True):
+        if "case" in ds.dims or ds.attrs.get("sphlab_kind") == "study":
+            from .bench import study_figures
+
+            written = study_figures(ds, outdir)
+        else:
+            written = run_figures(ds, outdir, p.stem)
+        for w in written:
+            print(f"wrote {w}")
+    if len(datasets) > 1 and all("max_speed" in d for d in datasets):
+        labels = [f"{p.stem}" for p in paths]
+        w = time_series(datasets, "max_speed", outdir / "max_speed_comparison.png",
+                        labels=labels, title="maximum speed (Fig. 7.7)")
+        print(f"wrote {w}")
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- bench, check
+def cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import main as bench_main
+
+    return bench_main(args)
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from .testing.cli import main as check_main
+
+    return check_main(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    p = _Parser(prog="sphlab", description="Validation toolkit for incompressible SPH")
+    p.add_argument("--version", action="version", version=f"sphlab {__version__}")
+    sub = p.add_subparsers(dest="command", parser_class=_Parser)
+    sub.required = True
+
+    r = sub.add_parser("run", help="run one simulation from a YAML configuration")
+    r.add_argument("config")
+    r.add_argument("-o", "--output", help="run dataset path (.nc)")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a dotted configuration key (repeatable)")
+    r.add_argument("--quick", action="store_true", help="reduced resolution and duration")
+    r.add_argument("--no-plots", action="store_true", help="do not draw the figures")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--resume", action="store_true",
+                   help="continue from the last checkpoint of this output")
+    r.set_defaults(func=cmd_run)
+
+    b = sub.add_parser("bench", help="run a comparison study")
+    b.add_argument("study")
+    b.add_argument("-o", "--output", help="study directory")
+    b.add_argument("--workers", type=int, default=None, help="parallel worker processes")
+    b.add_argument("--scheduler", default=None, help="Dask distributed scheduler address")
+    b.add_argument("--quick", action="store_true", help="the study's quick variant")
+    b.add_argument("--vtk", action="store_true", help="also write VTK point clouds")
+    b.set_defaults(func=cmd_bench)
+
+    pl = sub.add_parser("plugins", help="list registered plugins")
+    pl.add_argument("group", nargs="?")
+    pl.set_defaults(func=cmd_plugins)
+
+    c = sub.add_parser("check", help="run the plugin contract suite on one plugin")
+    c.add_argument("group")
+    c.add_argument("plugin")
+    c.set_defaults(func=cmd_check)
+
+    pt = sub.add_parser("plot", help="redraw the figures of run or study datasets")
+    pt.add_argument("datasets", nargs="+")
+    pt.add_argument("-o", "--output", help="directory for the figures")
+    pt.set_defaults(func=cmd_plot)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,189 @@
+"""Figures drawn from run datasets (matplotlib, Agg backend).
+
+Generic pieces the scenes compose into the chapter's figures: particle maps coloured by
+speed or phase at chosen times, velocity vectors and streamlines over a region, and
+time series such as the maximum speed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import xarray as xr  # noqa: E402
+from scipy.interpolate import griddata  # noqa: E402
+
+
+def nearest_snapshots(ds: xr.Dataset, times: Sequence[float]) -> list[int]:
+    """Indices of the snapshots closest to the requested times (deduplicated, in order)."""
+    st = ds["snapshot_time"].values
+    if st.size == 0:
+        return []
+    idx = []
+    for t in times:
+        k = int(np.argmin(np.abs(st - t)))
+        if k not in idx:
+            idx.append(k)
+    return idx
+
+
+def _bounds(ds: xr.Dataset) -> tuple[float, float, float, float]:
+    b = np.atleast_1d(ds.attrs.get("bounds", [0, 1, 0, 1]))
+    return tuple(float(v) for v in b)  # type: ignore[return-value]
+
+
+def _marker_size(ax, ds: xr.Dataset) -> float:
+    n = int(ds.sizes.get("particle", 1000))
+    return max(0.3, 4000.0 / n)
+
+
+def particle_maps(ds: xr.Dataset, times: Sequence[float], path: Path, field: str = "speed",
+                  title: str = "", ncols: int = 3, cmap: str | None = None) -> Path | None:
+    """Panels of particles at the snapshots nearest ``times``, coloured by speed or phase."""
+    idx = nearest_snapshots(ds, times)
+    if not idx:
+        return None
+    ncols = min(ncols, len(idx))
+    nrows = int(np.ceil(len(idx) / ncols))
+    x0, x1, y0, y1 = _bounds(ds)
+    aspect = (y1 - y0) / (x1 - x0)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.6 * ncols, 3.4 * nrows * aspect + 0.6),
+                             squeeze=False, constrained_layout=True)
+    if field == "speed":
+        speeds = [np.hypot(ds["u"].values[k], ds["v"].values[k]) for k in idx]
+        vmax = max(float(np.nanmax(s)) for s in speeds) or 1.0
+    for a, k in enumerate(idx):
+        ax = axes.flat[a]
+        x, y = ds["x"].values[k], ds["y"].values[k]
+        if field == "speed":
+            c = speeds[a]
+            sc = ax.scatter(x, y, c=c, s=_marker_size(ax, ds), cmap=cmap or "jet",
+                            vmin=0, vmax=vmax, linewidths=0)
+        else:
+            c = ds["phase"].values[k]
+            sc = ax.scatter(x, y, c=c, s=_marker_size(ax, ds), cmap=cmap or "coolwarm",
+                            vmin=0, vmax=max(1, int(np.max(c))), linewidths=0)
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+        ax.set_aspect("equal")
+        ax.set_title(f"t = {float(ds['snapshot_time'].values[k]):.2f} s", fontsize=9)
+        ax.tick_params(labelsize=7)
+    for a in range(len(idx), nrows * ncols):
+        axes.flat[a].axis("off")
+    if field == "speed":
+        fig.colorbar(sc, ax=axes, shrink=0.8, label="|v| (m/s)")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def grid_velocity(ds: xr.Dataset, k: int, region: tuple[float, float, float, float],
+                  n: int = 60) -> tuple[np.ndarray, ...]:
+    """Particle velocities of snapshot k interpolated (linear) onto an n x n grid."""
+    x0, x1, y0, y1 = region
+    gx, gy = np.meshgrid(np.linspace(x0, x1, n), np.linspace(y0, y1, n))
+    pts = np.column_stack([ds["x"].values[k], ds["y"].values[k]])
+    gu = griddata(pts, ds["u"].values[k], (gx, gy), method="linear")
+    gv = griddata(pts, ds["v"].values[k], (gx, gy), method="linear")
+    return gx, gy, np.nan_to_num(gu), np.nan_to_num(gv)
+
+
+def vectors_and_streamlines(ds: xr.Dataset, t: float, path: Path,
+                            region: tuple[float, float, float, float] | None = None,
+                            title: str = "", max_vectors: int = 900,
+                            show_phase: bool = False) -> Path | None:
+    """(a) normalised velocity vectors on some particles coloured by speed; (b)
+    streamlines over the speed map (Figures 7.5, 7.9, 7.13)."""
+    idx = nearest_snapshots(ds, [t])
+    if not idx:
+        return None
+    k = idx[0]
+    region = region or _bounds(ds)
+    x0, x1, y0, y1 = region
+    x, y = ds["x"].values[k], ds["y"].values[k]
+    u, v = ds["u"].values[k], ds["v"].values[k]
+    inside = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+    sel = np.flatnonzero(inside)
+    if sel.size > max_vectors:
+        sel = sel[:: int(np.ceil(sel.size / max_vectors))]
+    speed = np.hypot(u, v)
+    aspect = (y1 - y0) / (x1 - x0)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 4.2 * aspect + 0.6),
+                                 constrained_layout=True)
+    nrm = np.where(speed[sel] > 0, speed[sel], 1.0)
+    q = a1.quiver(x[sel], y[sel], u[sel] / nrm, v[sel] / nrm, speed[sel], cmap="jet",
+                  angles="xy", scale_units="xy", scale=1.0 / (0.03 * (x1 - x0)), width=0.003)
+    fig.colorbar(q, ax=a1, shrink=0.8, label="|v| (m/s)")
+    a1.set_title("(a) normalised velocity", fontsize=9)
+    gx, gy, gu, gv = grid_velocity(ds, k, region)
+    gs = np.hypot(gu, gv)
+    m = a2.pcolormesh(gx, gy, gs, cmap="jet", shading="auto")
+    a2.streamplot(gx, gy, gu, gv, color="k", density=1.4, linewidth=0.6, arrowsize=0.6)
+    if show_phase:
+        ph = ds["phase"].values[k]
+        light = inside & (ph == 0)
+        a2.scatter(x[light], y[light], s=0.5, c="w", linewidths=0, alpha=0.6)
+    fig.colorbar(m, ax=a2, shrink=0.8, label="|v| (m/s)")
+    a2.set_title("(b) streamlines", fontsize=9)
+    for ax in (a1, a2):
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=7)
+    fig.suptitle(title or f"t = {float(ds['snapshot_time'].values[k]):.2f} s", fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def time_series(datasets: Sequence[xr.Dataset], var: str, path: Path, labels=None,
+                ylabel: str | None = None, title: str = "", logy: bool = False) -> Path:
+    """One variable over time for one or several runs in one plot (e.g. Figure 7.7)."""
+    fig, ax = plt.subplots(figsize=(6, 3.8), constrained_layout=True)
+    for n, ds in enumerate(datasets):
+        lab = labels[n] if labels else ds.attrs.get("title", f"run {n}")
+        ax.plot(ds["time"].values, ds[var].values, label=lab)
+    ax.set_xlabel("t (s)")
+    attrs = datasets[0][var].attrs
+    ax.set_ylabel(ylabel or f"{attrs.get('long_name', var)} ({attrs.get('units', '')})")
+    if logy:
+        ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def run_figures(ds: xr.Dataset, outdir: str | Path, stem: str = "run") -> list[Path]:
+    """The scene's own figures plus the generic diagnostics of any run."""
+    from . import registry
+
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    paths: list[Path] = []
+    paths.append(time_series([ds], "max_speed", outdir / f"{stem}_max_speed.png",
+                             labels=[ds.attrs.get("scene", "")]))
+    paths.append(time_series([ds], "divergence_after", outdir / f"{stem}_divergence.png",
+                             labels=["after projection"], logy=True))
+    scene_name = ds.attrs.get("scene", "")
+    try:
+        scene_cls = registry.get_plugin_class("scenes", scene_name)
+        params = {k: ds.attrs[f"scene_{k}"] for k in scene_cls.param_defaults()
+                  if f"scene_{k}" in ds.attrs}
+        scene = scene_cls(**params)
+        paths += [Path(p) for p in scene.figures(ds, outdir, stem)]
+    except Exception as exc:  # a figure must never lose a finished run
+        import warnings
+
+        warnings.warn(f"scene figures failed: {exc!r}", RuntimeWarning, stacklevel=2)
+    return [p for p in paths if p is not None]

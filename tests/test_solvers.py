@@ -1,0 +1,344 @@
+"""Tests of the built-in linear solvers (sphlab_plugins.solvers).
+
+Test systems: the 5-point finite-difference Laplacian on a 40 x 40 grid, once with
+Dirichlet boundaries (SPD, pyamg.gallery.poisson) and once with Neumann boundaries
+(symmetric positive semi-definite, null space = constants), plus a small non-symmetric
+convection-diffusion matrix for the solvers that do not require symmetry.
+"""
+
+from __future__ import annotations
+
+import inspect
+from importlib.metadata import entry_points
+
+import numpy as np
+import pyamg
+import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as sla
+
+from sphlab.interfaces import SolveInfo, Solver
+from sphlab_plugins import solvers as S
+
+RTOL = 1e-8
+GRID = 40
+
+ALL = {
+    "pyamg_cg": S.PyAMGCG,
+    "pyamg_sa": S.PyAMGSA,
+    "pyamg_rs": S.PyAMGRugeStuben,
+    "cg_jacobi": S.CGJacobi,
+    "cg_ilu": S.CGILU,
+    "bicgstab_jacobi": S.BiCGStabJacobi,
+    "bicgstab_ilu": S.BiCGStabILU,
+    "gmres_jacobi": S.GMRESJacobi,
+    "gmres_ilu": S.GMRESILU,
+    "direct": S.Direct,
+}
+ITERATIVE = {k: v for k, v in ALL.items() if v.iterative}
+NONSYMMETRIC_OK = {k: v for k, v in ALL.items() if not v.requires_symmetric}
+
+
+# --------------------------------------------------------------------------- matrices
+def neumann_laplacian(nx: int, ny: int) -> sp.csr_matrix:
+    """5-point Laplacian (positive sign) with homogeneous Neumann boundaries:
+    L = diag(degree) - adjacency, so L @ ones = 0."""
+
+    def path(m: int) -> sp.spmatrix:
+        e = np.ones(m - 1)
+        return sp.diags([e, e], [-1, 1])
+
+    adj = (sp.kron(sp.identity(ny), path(nx)) + sp.kron(path(ny), sp.identity(nx))).tocsr()
+    return (sp.diags(np.asarray(adj.sum(axis=1)).ravel()) - adj).tocsr()
+
+
+@pytest.fixture(scope="module")
+def neumann() -> sp.csr_matrix:
+    return neumann_laplacian(GRID, GRID)
+
+
+@pytest.fixture(scope="module")
+def dirichlet() -> sp.csr_matrix:
+    return pyamg.gallery.poisson((GRID, GRID), format="csr").astype(np.float64)
+
+
+@pytest.fixture(scope="module")
+def rhs() -> np.ndarray:
+    b = np.random.default_rng(42).standard_normal(GRID * GRID) + 0.5
+    assert abs(b.mean()) > 0.1  # deliberately NOT in the range of the Neumann matrix
+    return b
+
+
+def project(b: np.ndarray) -> np.ndarray:
+    return b - b.mean()
+
+
+def rel_res(A: sp.spmatrix, x: np.ndarray, b: np.ndarray) -> float:
+    return float(np.linalg.norm(b - A @ x) / np.linalg.norm(b))
+
+
+def rel_diff_up_to_constant(x: np.ndarray, y: np.ndarray) -> float:
+    return float(np.linalg.norm(project(x) - project(y)) / np.linalg.norm(project(y)))
+
+
+@pytest.fixture(scope="module")
+def direct_neumann(neumann, rhs) -> np.ndarray:
+    x, info = S.Direct().solve(neumann, rhs, nullspace=np.ones(len(rhs)))
+    assert info.converged
+    return x
+
+
+# --------------------------------------------------------------------------- SPD system
+@pytest.mark.parametrize("name", list(ALL))
+def test_spd_reaches_rtol(name, dirichlet, rhs):
+    solver = ALL[name]()
+    x, info = solver.solve(dirichlet, rhs, rtol=RTOL)
+    assert isinstance(info, SolveInfo)
+    assert info.info == 0 and info.converged
+    assert info.residual <= RTOL
+    # the reported residual is the honest, recomputed one
+    assert info.residual == pytest.approx(rel_res(dirichlet, x, rhs), rel=1e-6, abs=1e-15)
+    if solver.iterative:
+        assert info.iterations > 0
+    assert info.setup_seconds >= 0.0 and info.solve_seconds >= 0.0
+    x_ref = sla.spsolve(dirichlet.tocsc(), rhs)
+    # ||e|| <= cond(A) * rtol * ||x||; cond is about 1e3 here
+    assert np.linalg.norm(x - x_ref) / np.linalg.norm(x_ref) < 1e-5
+
+
+# --------------------------------------------------------------------------- Neumann system
+@pytest.mark.parametrize("name", list(ALL))
+def test_neumann_reaches_rtol_and_matches_direct(name, neumann, rhs, direct_neumann):
+    n = len(rhs)
+    solver = ALL[name]()
+    x, info = solver.solve(neumann, rhs, rtol=RTOL, nullspace=np.ones(n))
+    bp = project(rhs)
+    assert info.info == 0 and info.converged
+    assert info.residual <= RTOL
+    # the residual is relative to the projected right-hand side, and honest
+    assert info.residual == pytest.approx(rel_res(neumann, x, bp), rel=1e-6, abs=1e-15)
+    assert abs(x.mean()) <= 1e-12 * np.abs(x).max()
+    if solver.iterative:
+        assert info.iterations > 0
+    assert rel_diff_up_to_constant(x, direct_neumann) < 1e-6
+
+
+@pytest.mark.parametrize("name", ["pyamg_cg", "pyamg_sa", "cg_jacobi", "gmres_ilu", "direct"])
+def test_neumann_x0_with_constant_offset(name, neumann, rhs, direct_neumann):
+    """x0 is projected: a huge constant offset in x0 must not leak into x."""
+    n = len(rhs)
+    x0 = 1e6 + 0.01 * np.random.default_rng(1).standard_normal(n)
+    x, info = ALL[name]().solve(neumann, rhs, x0=x0, nullspace=np.ones(n))
+    assert info.converged
+    assert abs(x.mean()) <= 1e-10 * np.abs(x).max()
+    assert rel_diff_up_to_constant(x, direct_neumann) < 1e-6
+
+
+def test_direct_singular_is_exact_and_orthogonal(neumann, rhs):
+    n = len(rhs)
+    A_before = neumann.copy()
+    x, info = S.Direct().solve(neumann, rhs, nullspace=np.ones(n))
+    assert info.converged and info.iterations == 0
+    assert abs(x.mean()) <= 1e-13 * np.abs(x).max()
+    bp = project(rhs)
+    assert np.linalg.norm(neumann @ x - bp) <= 1e-12 * np.linalg.norm(bp)
+    # the matrix (and its diagonal) is left untouched
+    assert (neumann != A_before).nnz == 0
+
+
+def test_direct_singular_is_minimum_norm_solution():
+    """Orthogonal to the null space means the pseudo-inverse (minimum-norm) solution."""
+    A = neumann_laplacian(9, 7)
+    b = np.random.default_rng(3).standard_normal(A.shape[0]) + 2.0
+    x, info = S.Direct().solve(A, b, nullspace=np.ones(A.shape[0]))
+    x_pinv = np.linalg.pinv(A.toarray()) @ b
+    assert info.converged
+    np.testing.assert_allclose(x, x_pinv, rtol=0, atol=1e-11 * np.abs(x_pinv).max())
+
+
+def test_direct_nonconstant_nullspace():
+    """The bordered system works for any null vector n: D L D with D = diag(d) has null
+    space D^-1 ones."""
+    L = neumann_laplacian(8, 8)
+    d = np.linspace(1.0, 2.0, L.shape[0])
+    A = (sp.diags(d) @ L @ sp.diags(d)).tocsr()
+    nvec = 1.0 / d
+    assert np.abs(A @ nvec).max() < 1e-12
+    b = np.random.default_rng(5).standard_normal(A.shape[0])
+    for solver in (S.Direct(), S.PyAMGCG(), S.CGJacobi()):
+        x, info = solver.solve(A, b, nullspace=nvec)
+        bp = b - nvec * (nvec @ b) / (nvec @ nvec)
+        assert info.converged, type(solver).__name__
+        assert abs(nvec @ x) <= 1e-10 * np.linalg.norm(nvec) * np.linalg.norm(x)
+        assert rel_res(A, x, bp) <= RTOL
+
+
+# --------------------------------------------------------------------------- failure paths
+def _weak(name: str) -> Solver:
+    """A solver of that kind with a preconditioner weak enough that 2 iterations can not
+    reach 1e-12 (a default-parameter ILU is almost an exact LU on these small grids)."""
+    cls = ALL[name]
+    if "drop_tol" in cls.param_defaults():
+        return cls(drop_tol=1e-1, fill_factor=1)
+    return cls()
+
+
+@pytest.mark.parametrize("name", list(ITERATIVE))
+@pytest.mark.parametrize("system", ["dirichlet", "neumann"])
+def test_maxiter_reports_not_converged(name, system, request, rhs):
+    A = request.getfixturevalue(system)
+    ns = np.ones(len(rhs)) if system == "neumann" else None
+    b = rhs if ns is None else project(rhs)
+    x, info = _weak(name).solve(A, rhs, rtol=1e-12, maxiter=2, nullspace=ns)
+    assert not info.converged
+    assert info.info > 0
+    assert 0 < info.iterations <= 2
+    assert info.residual > 1e-12
+    assert info.residual == pytest.approx(rel_res(A, x, b), rel=1e-6)
+    assert np.all(np.isfinite(x))
+
+
+@pytest.mark.parametrize("name", list(ALL))
+def test_zero_rhs(name, neumann):
+    n = neumann.shape[0]
+    for ns in (None, np.ones(n)):
+        x, info = ALL[name]().solve(neumann, np.zeros(n), nullspace=ns)
+        assert info.info == 0 and info.converged and info.residual == 0.0
+        assert np.all(x == 0.0)
+    # a constant right-hand side projects to zero on the Neumann system
+    x, info = ALL[name]().solve(neumann, np.full(n, 3.0), nullspace=np.ones(n))
+    assert info.converged and np.abs(x).max() == 0.0
+
+
+# --------------------------------------------------------------------------- non-symmetric
+@pytest.mark.parametrize("name", list(NONSYMMETRIC_OK))
+def test_nonsymmetric_system(name):
+    m = 20
+    A = pyamg.gallery.poisson((m, m), format="csr").astype(np.float64)
+    # upwind convection in x makes the matrix non-symmetric (still an M-matrix)
+    e = np.ones(m)
+    Dx = sp.kron(sp.identity(m), sp.diags([e[:-1] * -1.0, e], [-1, 0], shape=(m, m)))
+    A = (A + 0.8 * Dx).tocsr()
+    assert abs(A - A.T).max() > 0.1
+    b = np.random.default_rng(7).standard_normal(m * m)
+    x, info = ALL[name]().solve(A, b)
+    assert info.converged and info.residual <= RTOL
+    assert rel_res(A, x, b) == pytest.approx(info.residual, rel=1e-6, abs=1e-15)
+
+
+# --------------------------------------------------------------------------- set-up reuse
+def test_setup_returns_seconds_and_is_reused(dirichlet, rhs):
+    s = S.CGILU()
+    t = s.setup(dirichlet)
+    assert isinstance(t, float) and t >= 0.0
+    pre = s._M
+    _, i1 = s.solve(dirichlet, rhs)
+    assert s._M is pre  # solve did not redo the set-up
+    assert i1.setup_seconds >= t
+    _, i2 = s.solve(dirichlet, 2.0 * rhs)
+    assert i2.converged and i2.setup_seconds < i1.setup_seconds
+
+
+@pytest.mark.parametrize("cls", [S.PyAMGCG, S.PyAMGSA, S.PyAMGRugeStuben])
+def test_rebuild_every_keeps_hierarchy_for_new_matrix(cls, neumann, rhs):
+    n = len(rhs)
+    s = cls(rebuild_every=3)
+    s.setup(neumann)
+    ml = s._ml
+    # a different matrix with the same null space: varying edge conductivities
+    adj = (sp.diags(neumann.diagonal()) - neumann).tocoo()
+    c = np.linspace(1.0, 3.0, n)
+    W = sp.csr_matrix((adj.data * (c[adj.row] + c[adj.col]), (adj.row, adj.col)), shape=(n, n))
+    A2 = (sp.diags(np.asarray(W.sum(axis=1)).ravel()) - W).tocsr()
+    assert np.abs(A2 @ np.ones(n)).max() < 1e-10 and abs(A2 - A2.T).max() == 0
+    s.setup(A2)
+    assert s._ml is ml  # not rebuilt on the 2nd call
+    x, info = s.solve(A2, rhs, nullspace=np.ones(n))
+    assert info.converged
+    assert rel_res(A2, x, project(rhs)) <= RTOL  # solved the NEW matrix
+    s.setup(A2)
+    assert s._ml is ml  # 3rd call: still the old one
+    s.setup(A2)
+    assert s._ml is not ml  # 4th call: rebuilt
+
+
+def test_rebuild_every_one_rebuilds(dirichlet):
+    s = S.PyAMGCG()
+    s.setup(dirichlet)
+    ml = s._ml
+    s.setup(dirichlet)
+    assert s._ml is not ml
+
+
+def test_direct_refactorises_for_a_changed_matrix(dirichlet, rhs):
+    s = S.Direct()
+    s.solve(dirichlet, rhs)
+    A2 = (dirichlet + sp.identity(dirichlet.shape[0])).tocsr()
+    x, info = s.solve(A2, rhs)
+    assert info.converged and rel_res(A2, x, rhs) <= 1e-12
+
+
+def test_solver_accepts_sparse_arrays_and_other_formats(dirichlet, rhs):
+    for A in (sp.csr_array(dirichlet), dirichlet.tocsc(), dirichlet.tocoo()):
+        x, info = S.PyAMGCG().solve(A, rhs)
+        assert info.converged and rel_res(dirichlet, x, rhs) <= RTOL
+
+
+# --------------------------------------------------------------------------- parameters
+@pytest.mark.parametrize("name", list(ALL))
+def test_get_params_roundtrip_and_metadata(name):
+    cls = ALL[name]
+    assert issubclass(cls, Solver)
+    defaults = cls.param_defaults()
+    assert {"rtol", "maxiter"} <= set(defaults)
+    assert all(v is not inspect.Parameter.empty for v in defaults.values())
+    assert cls().get_params() == defaults
+    # keyword-only constructor
+    sig = inspect.signature(cls.__init__)
+    assert all(p.kind is p.KEYWORD_ONLY for k, p in sig.parameters.items() if k != "self")
+    with pytest.raises(TypeError):
+        cls(1e-6)
+    changed = {"rtol": 1e-6, "maxiter": 77}
+    if "restart" in defaults:
+        changed["restart"] = 20
+    if "drop_tol" in defaults:
+        changed.update(drop_tol=1e-3, fill_factor=5)
+    if "rebuild_every" in defaults:
+        changed["rebuild_every"] = 4
+    s = cls(**changed)
+    params = s.get_params()
+    assert set(params) == set(defaults)
+    for k, v in changed.items():
+        assert params[k] == v
+    assert cls(**params).get_params() == params
+    assert name and cls.__name__ in repr(s)
+    # metadata
+    assert isinstance(cls.description, str) and cls.description and "\n" not in cls.description
+    assert cls.iterative is (name != "direct")
+    assert cls.requires_symmetric is (name.startswith(("cg", "pyamg")))
+
+
+def test_ilu_and_gmres_defaults():
+    assert S.GMRESJacobi().restart == 50 and S.GMRESILU().restart == 50
+    for cls in (S.CGILU, S.BiCGStabILU, S.GMRESILU):
+        p = cls().get_params()
+        assert p["drop_tol"] == 1e-4 and p["fill_factor"] == 10
+    assert S.PyAMGRugeStuben().accel == "cg"
+    with pytest.raises(ValueError):
+        S.PyAMGRugeStuben(accel="nope")
+
+
+@pytest.mark.parametrize("accel", [None, "bicgstab", "gmres"])
+def test_ruge_stuben_other_accelerations(accel, neumann, rhs, direct_neumann):
+    x, info = S.PyAMGRugeStuben(accel=accel).solve(neumann, rhs, nullspace=np.ones(len(rhs)))
+    assert info.converged and info.iterations > 0
+    assert rel_diff_up_to_constant(x, direct_neumann) < 1e-6
+
+
+def test_entry_points_point_at_these_classes():
+    eps = {ep.name: ep for ep in entry_points(group="sphlab.solvers")}
+    if not eps:
+        pytest.skip("sphlab is not installed (no entry-point metadata)")
+    assert set(ALL) <= set(eps)
+    for name, cls in ALL.items():
+        assert eps[name].load() is cls
