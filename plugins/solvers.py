@@ -10,6 +10,8 @@ Every solver implements :class:`sphlab.interfaces.Solver`:
   ``||b - A x|| / ||b||`` recomputed explicitly after the solve, and ``info == 0``
   (converged) holds exactly when that residual is ``<= rtol``. ``info > 0`` is the
   number of iterations done without converging, ``info < 0`` a breakdown.
+  A zero right-hand side (or, with a null space, one whose projection is rounding
+  error, ``||P b|| <= 1e-13 ||b||``) returns x = 0 with ``info == 0``.
   ``SolveInfo.setup_seconds`` is the set-up time spent for this solve: a pending
   explicit ``setup`` call, an automatic one, and any set-up ``solve`` had to do for the
   null space (an AMG hierarchy for a different near-null space, Direct's bordered
@@ -55,6 +57,9 @@ __all__ = [
 #: extra solver rounds (residual replacement) allowed when the true residual of a
 #: "converged" iterate is still above rtol
 _MAX_REFINEMENTS = 3
+#: a projected right-hand side this small relative to b is rounding error: b lies in the
+#: null space and x = 0
+_NULL_RHS_TOL = 1e-13
 #: rtol factor used in the refinement rounds, to land safely below rtol
 _REFINE_MARGIN = 0.5
 
@@ -233,15 +238,18 @@ class _BaseSolver(Solver):
         self._pending_setup = 0.0
 
         t0 = time.perf_counter()
+        b_norm_in = float(np.linalg.norm(b))
+        if not np.isfinite(b_norm_in):
+            return np.zeros(n), SolveInfo(-1, 0, float("nan"), setup_seconds,
+                                          time.perf_counter() - t0)
         if proj is not None:
             b = proj(b)
         bnorm = float(np.linalg.norm(b))
-        if bnorm == 0.0 or not np.isfinite(bnorm):
-            if bnorm == 0.0:
-                return np.zeros(n), SolveInfo(0, 0, 0.0, setup_seconds,
-                                              time.perf_counter() - t0)
-            return np.zeros(n), SolveInfo(-1, 0, float("nan"), setup_seconds,
-                                          time.perf_counter() - t0)
+        if bnorm <= _NULL_RHS_TOL * b_norm_in or bnorm == 0.0:
+            # zero right-hand side, or one lying in the null space to rounding: x = 0;
+            # the residual is then reported relative to the unprojected b
+            res0 = bnorm / b_norm_in if b_norm_in > 0.0 else 0.0
+            return np.zeros(n), SolveInfo(0, 0, res0, setup_seconds, time.perf_counter() - t0)
         if x0 is None:
             x = np.zeros(n)
         else:
@@ -481,15 +489,27 @@ class _AMGSolver(_BaseSolver):
             x, info = self._ml.solve(b, x0=x0, tol=rtol, maxiter=maxiter, cycle=self.cycle,
                                      accel=None, residuals=res, return_info=True)
             return np.asarray(x, dtype=np.float64).ravel(), int(info), max(len(res) - 1, 0)
-        # stale hierarchy: stationary iteration x <- x + M (b - A x) with the new A
+        # stale hierarchy: the cycle of the old matrix corrects the new one,
+        # x <- x + a M (b - A x), with the minimal-residual step a (the plain step a = 1
+        # diverges once the new A is much stiffer than the one the hierarchy was built for)
         bnorm = float(np.linalg.norm(b))
         x = x0.copy()
+        r = b - A @ x
         for it in range(1, maxiter + 1):
-            x = x + np.ravel(self._M.matvec(b - A @ x))
+            d = np.ravel(self._M.matvec(r))
             if proj is not None:
-                x = proj(x)
-            if float(np.linalg.norm(b - A @ x)) < rtol * bnorm:
-                return x, 0, it
+                d = proj(d)
+            Ad = A @ d
+            AdAd = float(Ad @ Ad)
+            if not np.isfinite(AdAd) or AdAd == 0.0:
+                return x, -1, it
+            a = float(r @ Ad) / AdAd
+            x = x + a * d
+            r = r - a * Ad
+            if float(np.linalg.norm(r)) < rtol * bnorm:
+                r = b - A @ x  # confirm with the true residual
+                if float(np.linalg.norm(r)) < rtol * bnorm:
+                    return x, 0, it
         return x, maxiter, maxiter
 
 
@@ -531,7 +551,8 @@ class PyAMGSA(_AMGSolver):
     """Smoothed-aggregation AMG (pyamg) used stand-alone: V-cycles, no Krylov acceleration.
 
     ``rebuild_every`` as for :class:`PyAMGCG`; with a stale hierarchy the cycles are
-    applied as the stationary iteration ``x <- x + M (b - A x)`` on the new A.
+    applied to the new A as ``x <- x + a M (b - A x)`` with the minimal-residual step
+    ``a`` (one V-cycle of the old matrix per iteration).
     """
 
     description: ClassVar[str] = "pyamg smoothed-aggregation AMG, stand-alone V-cycles"

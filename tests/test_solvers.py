@@ -16,9 +16,9 @@ import pyamg
 import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
+from sphlab_plugins import solvers as S
 
 from sphlab.interfaces import SolveInfo, Solver
-from sphlab_plugins import solvers as S
 
 RTOL = 1e-8
 GRID = 40
@@ -207,7 +207,7 @@ def test_zero_rhs(name, neumann):
         assert np.all(x == 0.0)
     # a constant right-hand side projects to zero on the Neumann system
     x, info = ALL[name]().solve(neumann, np.full(n, 3.0), nullspace=np.ones(n))
-    assert info.converged and np.abs(x).max() == 0.0
+    assert info.converged and np.abs(x).max() == 0.0 and info.residual <= 1e-14
 
 
 # --------------------------------------------------------------------------- non-symmetric
