@@ -15,7 +15,9 @@ Every solver implements :class:`sphlab.interfaces.Solver`:
   ``SolveInfo.setup_seconds`` is the set-up time spent for this solve: a pending
   explicit ``setup`` call, an automatic one, and any set-up ``solve`` had to do for the
   null space (an AMG hierarchy for a different near-null space, Direct's bordered
-  factorisation). A second solve that reuses the same set-up reports 0.
+  factorisation). A second solve that reuses the same set-up reports (about) 0.
+  Iterative solvers keep their preconditioner when solve gets a different matrix of
+  the same shape (it still preconditions the new A); Direct refactorises.
 
 Singular (pure-Neumann) systems: when ``nullspace`` ``n`` is given, A is taken to be
 symmetric positive semi-definite with ``A n = 0``. The right-hand side is projected onto

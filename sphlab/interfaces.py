@@ -265,6 +265,10 @@ class Scene(Plugin):
     defaults: ClassVar[dict[str, Any]] = {}
     #: overrides applied by ``--quick``
     quick: ClassVar[dict[str, Any]] = {}
+    #: time series (run-dataset variables over ``time``) that define accuracy when the scene
+    #: has no exact solution: the benchmark runner compares them with a high-resolution
+    #: reference run of the same scene
+    reference_variables: ClassVar[tuple[str, ...]] = ("max_speed",)
 
     @abstractmethod
     def build(self, n: int, viscosity: float, gravity: float, seed: int = 0) -> SceneSetup:
@@ -277,6 +281,11 @@ class Scene(Plugin):
 
     def diagnostic_attrs(self) -> dict[str, dict[str, str]]:
         """``units``/``long_name`` for each diagnostic name."""
+        return {}
+
+    def metrics(self, ds: Any) -> dict[str, float]:
+        """Error metrics of a finished run against the scene's exact solution or published
+        data, if it has any (stored as dataset attributes ``metric_<name>``)."""
         return {}
 
     def figures(self, ds: Any, outdir: Any, stem: str = "run") -> list[Any]:

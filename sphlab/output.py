@@ -103,7 +103,10 @@ def run_dataset(sim) -> xr.Dataset:
     attrs.update(versions())
     for k, v in sim.setup.extra.items():
         attrs[f"setup_{k}"] = _attr(v)
-    return xr.Dataset(data_vars, coords=coords, attrs=attrs)
+    ds = xr.Dataset(data_vars, coords=coords, attrs=attrs)
+    for k, v in sim.scene.metrics(ds).items():
+        ds.attrs[f"metric_{k}"] = float(v)
+    return ds
 
 
 def write_atomic(ds: xr.Dataset, path: str | Path) -> Path:

@@ -342,3 +342,33 @@ def test_entry_points_point_at_these_classes():
     assert set(ALL) <= set(eps)
     for name, cls in ALL.items():
         assert eps[name].load() is cls
+
+
+# --------------------------------------------------------------------------- honesty
+def test_false_convergence_claim_is_not_trusted(monkeypatch, dirichlet, rhs):
+    """A Krylov routine that claims convergence (info 0) without converging: the driver
+    checks the true residual, restarts from the returned x, and never reports a false
+    success."""
+    real = S._krylov
+    calls = []
+
+    def lying_once(method, A, b, x0, rtol, maxiter, M, restart=50):
+        calls.append(maxiter)
+        if len(calls) == 1:
+            x, _, k = real(method, A, b, x0, 1e-2, min(maxiter, 3), M, restart)
+            return x, 0, k
+        return real(method, A, b, x0, rtol, maxiter, M, restart)
+
+    monkeypatch.setattr(S, "_krylov", lying_once)
+    x, info = S.CGJacobi().solve(dirichlet, rhs)
+    assert len(calls) >= 2
+    assert info.converged and rel_res(dirichlet, x, rhs) <= RTOL
+    assert calls[1] == 500 - 3  # the restart only gets the iterations left
+
+    def always_lying(method, A, b, x0, rtol, maxiter, M, restart=50):
+        return x0 + 0.0, 0, 1
+
+    monkeypatch.setattr(S, "_krylov", always_lying)
+    x, info = S.CGJacobi().solve(dirichlet, rhs)
+    assert not info.converged and info.info > 0
+    assert info.residual == pytest.approx(1.0)
