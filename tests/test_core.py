@@ -1,0 +1,146 @@
+"""Core properties of the projection step (issue 2)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sphlab import registry
+from sphlab.config import resolve
+from sphlab.interfaces import SceneSetup, Side
+from sphlab.placement import lattice
+from sphlab.simulation import Simulation
+from sphlab.stepper import ISPHStepper, Numerics, State
+from sphlab_plugins.scenes.vortex import VortexSpindown, corner_reversal
+
+
+def _box_setup(n: int, kind: str, jitter: float = 0.0, seed: int = 0) -> SceneSetup:
+    x = lattice(n, (0.0, 1.0, 0.0, 1.0))
+    N = len(x)
+    dx = 1.0 / np.sqrt(N)
+    rng = np.random.default_rng(seed)
+    x = x + (rng.random(x.shape) - 0.5) * jitter * dx
+    # a smooth, non-solenoidal field
+    v = 0.1 * np.column_stack([np.sin(2 * np.pi * x[:, 0]) * np.sin(np.pi * x[:, 1]),
+                               np.zeros(N)])
+    return SceneSetup(x=x, v=v, m=np.full(N, 1.0 / N), rho=np.ones(N), mu=np.zeros(N),
+                      phase=np.zeros(N, dtype=np.int8), bounds=(0.0, 1.0, 0.0, 1.0),
+                      sides={s: Side(kind) for s in ("left", "right", "bottom", "top")},
+                      dx=dx)
+
+
+def _stepper(setup: SceneSetup, solver: str = "direct", laplacian: str = "cleary_monaghan"
+             ) -> ISPHStepper:
+    return ISPHStepper(setup, registry.create("kernels", "cubic_spline"),
+                       registry.create("laplacians", laplacian),
+                       registry.create("solvers", solver), dt=1e-3, h=1.3 * setup.dx,
+                       numerics=Numerics(geometry="current"))
+
+
+def test_initial_kinetic_energy_matches_closed_form():
+    """E = rho omega^2 L^4 / 12 for the rigid rotation; the lattice midpoint sum of
+    m v^2 / 2 converges to it at second order in dx."""
+    scene = VortexSpindown(placement="lattice")
+    errs = []
+    for n in (400, 1600, 6400):
+        s = scene.build(n, viscosity=0.0, gravity=0.0)
+        E = 0.5 * np.sum(s.m * np.sum(s.v**2, axis=1))
+        errs.append(abs(E / scene.rigid_rotation_energy() - 1.0))
+    assert errs[-1] < 2e-4
+    order = np.polyfit(np.log([20, 40, 80]), np.log(errs), 1)[0]
+    assert order < -1.9  # error ~ dx^2
+
+
+@pytest.mark.parametrize("kind, bound", [("periodic", 0.015), ("free_slip", 0.015),
+                                         ("no_slip", 0.08)])
+def test_projection_cuts_divergence(kind, bound):
+    """One projection removes the divergence of a smooth field: by about two orders of
+    magnitude away from no-slip walls, more than an order next to them (where the ghost
+    velocity jump is itself a divergence source)."""
+    st = _stepper(_box_setup(1600, kind))
+    state = State(x=st.setup.x.copy(), v=st.setup.v.copy(), p=np.zeros(st.setup.n))
+    rep = st.step(state)
+    assert rep.divergence_before > 0.2
+    assert rep.divergence_after / rep.divergence_before < bound
+    assert np.all(np.isfinite(state.v))
+
+
+def test_amg_cg_and_direct_give_the_same_pressure():
+    """Same PPE, two solvers: the pressures agree up to a constant."""
+    p = {}
+    for solver in ("pyamg_cg", "direct"):
+        st = _stepper(_box_setup(900, "no_slip", jitter=0.2), solver=solver)
+        state = State(x=st.setup.x.copy(), v=st.setup.v.copy(), p=np.zeros(st.setup.n))
+        st.step(state)
+        p[solver] = state.p - state.p.mean()
+    scale = np.abs(p["direct"]).max()
+    assert scale > 0
+    assert np.abs(p["pyamg_cg"] - p["direct"]).max() < 1e-6 * scale
+
+
+def test_pressure_of_a_closed_box_has_zero_mean():
+    """The singular Neumann system: the returned pressure is the zero-mean solution."""
+    st = _stepper(_box_setup(400, "no_slip"), solver="pyamg_cg")
+    state = State(x=st.setup.x.copy(), v=st.setup.v.copy(), p=np.zeros(st.setup.n))
+    rep = st.step(state)
+    assert rep.solver_converged
+    assert abs(state.p.mean()) < 1e-8 * np.abs(state.p).max()
+
+
+def test_no_body_force_is_assembled_without_gravity():
+    st = _stepper(_box_setup(100, "no_slip"))
+    assert st.gravity is None
+    s = _box_setup(100, "no_slip")
+    s.gravity = np.array([0.0, -1.0])
+    assert _stepper(s).gravity is not None
+
+
+def _spindown(n=900, t_end=1.0, shifting="fickian", dt=0.002, **extra):
+    ov = {"particles.n": n, "time.t_end": t_end, "time.dt": dt, "scene.placement": "lattice",
+          "shifting.method": shifting, **extra}
+    sim = Simulation(resolve({"scene": {"name": "vortex_spindown"}}, ov))
+    sim.run(progress=False)
+    return sim
+
+
+def test_kinetic_energy_never_grows_without_shifting():
+    """Viscosity and the projection only remove energy: without shifting KE decreases at
+    every step (checked before the clustering instability sets in, t < 0.2 s)."""
+    sim = _spindown(n=900, t_end=0.2, shifting="none")
+    assert sim.status.status == "ok"
+    E = np.asarray(sim.records["kinetic_energy"])
+    assert np.all(np.diff(E) <= 1e-12 * E[0])
+
+
+def test_kinetic_energy_with_shifting_grows_at_most_by_round_off_of_the_shift():
+    """With Fickian shifting the first-order Taylor correction of the velocity to the
+    shifted position is not energy conserving; per step it may add at most a relative
+    1e-3 of the current energy (the shift is capped at 0.2 dx and scales with |v| dt),
+    and over the run the energy must fall."""
+    sim = _spindown(n=900, t_end=1.0, shifting="fickian")
+    assert sim.status.status == "ok"
+    E = np.asarray(sim.records["kinetic_energy"])
+    assert np.all(np.diff(E) <= 1e-3 * E[:-1])
+    assert E[-1] < E[1]
+
+
+def test_without_shifting_the_spindown_diverges_and_is_reported():
+    """The chapter's method as printed (no shifting) clusters particles and blows up; the
+    run stops with status diverged and a reason instead of writing garbage."""
+    sim = _spindown(n=900, t_end=3.0, shifting="none")
+    assert sim.status.status == "diverged"
+    assert sim.status.reason
+    assert sim.status.step > 10
+    ds = sim.dataset()
+    assert ds.attrs["status"] == "diverged"
+    for k in ("x", "u", "p"):
+        assert np.all(np.isfinite(ds[k].values))
+
+
+def test_corner_reversal_diagnostic_on_a_hand_made_field():
+    """u along the bottom: negative in the middle, positive next to the corner."""
+    x = np.array([[0.5, 0.01], [0.45, 0.02], [0.9, 0.01], [0.95, 0.02]])
+    v = np.array([[-1.0, 0], [-3.0, 0], [2.0, 0], [4.0, 0]])
+    mid, corner = corner_reversal(x, v)
+    assert mid == pytest.approx(-2.0)
+    assert corner == pytest.approx(3.0)
