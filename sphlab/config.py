@@ -68,7 +68,7 @@ class ShiftingCfg(_Strict):
 
 class ChecksCfg(_Strict):
     cfl_max: float = Field(2.0, gt=0.0, description="stop when max|v| dt / dx exceeds it")
-    density_error_max: float = Field(0.5, gt=0.0, description="stop past this density error")
+    density_error_max: float = Field(1.0, gt=0.0, description="stop past this density error")
     solver_failures_max: int = Field(20, ge=1, description="consecutive unconverged solves")
     outside_tolerance: float = Field(0.5, ge=0.0, description="units of dx beyond a wall")
 

@@ -56,3 +56,46 @@ def place(method: str, n: int, bounds: tuple[float, float, float, float], seed: 
     if method == "poisson_disk":
         return poisson_disk(n, bounds, seed)
     raise ValueError(f"placement {method!r}; accepted: {', '.join(PLACEMENTS)}")
+
+
+def relax(x: np.ndarray, bounds: tuple[float, float, float, float], iterations: int = 50,
+          periodic: tuple[bool, bool] = (False, False), step: float = 0.1) -> np.ndarray:
+    """Regularise a particle cloud before t = 0 by Fickian shifting with frozen fields.
+
+    Each iteration moves particles down the gradient of the SPH particle concentration,
+    grad C_i = sum_j V_j grad_W_ij (walls as mirror images, periodic sides as copies), by
+    dr_i = -step * h^2 grad C_i, capped at step * dx. Poisson-disk samples relax towards a
+    near-lattice arrangement with the same count, so the first steps of a run do not spend
+    themselves (and energy) on re-ordering the particles.
+    """
+    from .interfaces import Side
+    from .neighbours import build_pairs, make_images
+    from .registry import create
+
+    x = np.array(x, dtype=float)
+    n = len(x)
+    x0, x1, y0, y1 = bounds
+    area = (x1 - x0) * (y1 - y0)
+    dx = np.sqrt(area / n)
+    h = 1.3 * dx
+    kernel = create("kernels", "cubic_spline")
+    kx = "periodic" if periodic[0] else "free_slip"
+    ky = "periodic" if periodic[1] else "free_slip"
+    sides = {"left": Side(kx), "right": Side(kx), "bottom": Side(ky), "top": Side(ky)}
+    V = area / n
+    lo, hi = np.array([x0, y0]), np.array([x1, y1])
+    for _ in range(iterations):
+        pairs = build_pairs(make_images(x, bounds, sides, kernel.radius(h)), kernel, h)
+        grad_C = pairs.sum_i(V * pairs.grad_W)
+        dr = -step * h * h * grad_C
+        norm = np.linalg.norm(dr, axis=1)
+        cap = step * dx
+        dr *= np.where(norm > cap, cap / np.where(norm > 0, norm, 1.0), 1.0)[:, None]
+        x = x + dr
+        for axis in (0, 1):
+            if periodic[axis]:
+                x[:, axis] = lo[axis] + np.mod(x[:, axis] - lo[axis], hi[axis] - lo[axis])
+            else:
+                eps = 1e-6 * dx
+                x[:, axis] = np.clip(x[:, axis], lo[axis] + eps, hi[axis] - eps)
+    return x

@@ -5,12 +5,16 @@ from __future__ import annotations
 import numpy as np
 
 from sphlab.interfaces import Scene, SceneSetup, Side
-from sphlab.placement import PLACEMENTS, place
+from sphlab.placement import PLACEMENTS, place, relax
 
 
 class VortexSpindown(Scene):
     """Fluid at rest density rho0 in [0, L]^2, no-slip walls, initial
-    u = omega (y - L/2), v = omega (L/2 - x) with omega = 0.25 (1/s); no gravity."""
+    u = omega (y - L/2), v = omega (L/2 - x) with omega = 0.25 (1/s); no gravity.
+
+    ``placement: poisson_disk`` gives exactly n particles (the chapter's 14,273 is not a
+    square number), regularised by ``relax_steps`` frozen-field shifting iterations;
+    ``lattice`` gives the nearest nx * ny lattice (119 x 120 = 14,280 for 14,273)."""
 
     description = "vortex spin-down in a closed box (chapter 7, Figs. 7.3-7.7)"
     defaults = {
@@ -25,7 +29,7 @@ class VortexSpindown(Scene):
              "time.dt": 0.002}
 
     def __init__(self, omega: float = 0.25, length: float = 1.0, rho0: float = 1.0,
-                 placement: str = "poisson_disk") -> None:
+                 placement: str = "poisson_disk", relax_steps: int = 100) -> None:
         if length <= 0:
             raise ValueError(f"length must be > 0, got {length}")
         if rho0 <= 0:
@@ -36,11 +40,16 @@ class VortexSpindown(Scene):
         self.length = length
         self.rho0 = rho0
         self.placement = placement
+        if relax_steps < 0:
+            raise ValueError(f"relax_steps must be >= 0, got {relax_steps}")
+        self.relax_steps = int(relax_steps)
 
     def build(self, n: int, viscosity: float, gravity: float, seed: int = 0) -> SceneSetup:
         L = self.length
         bounds = (0.0, L, 0.0, L)
         x = place(self.placement, n, bounds, seed)
+        if self.placement == "poisson_disk" and self.relax_steps:
+            x = relax(x, bounds, self.relax_steps)
         N = len(x)
         c = 0.5 * L
         v = self.omega * np.column_stack([x[:, 1] - c, c - x[:, 0]])
