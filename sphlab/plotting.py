@@ -90,9 +90,15 @@ def grid_velocity(ds: xr.Dataset, k: int, region: tuple[float, float, float, flo
     x0, x1, y0, y1 = region
     gx, gy = np.meshgrid(np.linspace(x0, x1, n), np.linspace(y0, y1, n))
     pts = np.column_stack([ds["x"].values[k], ds["y"].values[k]])
-    gu = griddata(pts, ds["u"].values[k], (gx, gy), method="linear")
-    gv = griddata(pts, ds["v"].values[k], (gx, gy), method="linear")
-    return gx, gy, np.nan_to_num(gu), np.nan_to_num(gv)
+    out = []
+    for name in ("u", "v"):
+        g = griddata(pts, ds[name].values[k], (gx, gy), method="linear")
+        hole = ~np.isfinite(g)  # outside the particles' convex hull: nearest particle
+        if hole.any():
+            g[hole] = griddata(pts, ds[name].values[k], (gx[hole], gy[hole]),
+                               method="nearest")
+        out.append(g)
+    return gx, gy, out[0], out[1]
 
 
 def vectors_and_streamlines(ds: xr.Dataset, t: float, path: Path,
