@@ -15,6 +15,7 @@ the predicted positions x* (``geometry: predicted``, the reason step 1 exists) o
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field
 
@@ -23,6 +24,32 @@ import numpy as np
 from . import operators as op
 from .interfaces import Kernel, Laplacian, SceneSetup, Solver
 from .neighbours import Images, Pairs, build_pairs, make_images
+
+#: BLAS threads inside a step. Every BLAS call of the step is level 1 on vectors of N
+#: (the dot products of CG, the projection onto the null space): threads only add
+#: synchronisation, and OpenBLAS's spinning threads make a 14k-point dot product ~200x
+#: slower when the cores are shared with other processes (measured: 1.2 ms instead of
+#: 5 us). Set to None to leave the BLAS threading alone.
+BLAS_THREADS: int | None = 1
+_controller = None
+
+
+def blas_threads(limit: int | None = BLAS_THREADS):
+    """Context manager limiting the BLAS thread pools (threadpoolctl) to ``limit``;
+    a no-op when ``limit`` is None or threadpoolctl is not installed."""
+    global _controller
+    if limit is None:
+        return contextlib.nullcontext()
+    if _controller is None:
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:  # optional: without it the step only runs slower
+            _controller = False
+        else:
+            _controller = ThreadpoolController()
+    if _controller is False:
+        return contextlib.nullcontext()
+    return _controller.limit(limits=limit, user_api="blas")
 
 
 @dataclass
@@ -167,7 +194,7 @@ class ISPHStepper:
         x = x.copy()
         count = 0
         depth = 0.0
-        for axis, lo, hi, s_lo, s_hi in ((0, x0, x1, "left", "right"),
+        for axis, lo, hi, s_lo, _s_hi in ((0, x0, x1, "left", "right"),
                                          (1, y0, y1, "bottom", "top")):
             c = x[:, axis]
             if self.setup.sides[s_lo].kind == "periodic":
@@ -185,6 +212,10 @@ class ISPHStepper:
     # ------------------------------------------------------------------ the step
     def step(self, state: State) -> StepReport:
         """Advance ``state`` in place by dt; returns what the step measured."""
+        with blas_threads(BLAS_THREADS):
+            return self._step(state)
+
+    def _step(self, state: State) -> StepReport:
         t_start = time.perf_counter()
         rep = StepReport()
         dt = self.dt
