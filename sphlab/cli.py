@@ -27,10 +27,60 @@ def _bad(msg: str) -> int:
 
 
 # --------------------------------------------------------------------------- run
+def _output_problem(out: Path) -> str | None:
+    """Why the run dataset cannot be written at ``out`` (checked before running)."""
+    import os
+
+    if out.suffix != ".nc":
+        return f"-o {str(out)!r}: the run dataset must end in .nc"
+    if out.is_dir():
+        return f"-o {str(out)!r}: is a directory"
+    parent = out.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        return f"-o {str(out)!r}: cannot write into {str(parent)!r}"
+    return None
+
+
+def _remove_stale_temporaries(out: Path) -> None:
+    """Temporary files a killed run left beside its dataset and checkpoint."""
+    from .checkpoint import checkpoint_path
+
+    if not out.parent.is_dir():
+        return
+    for name in (out.name, checkpoint_path(out).name):
+        for tmp in out.parent.glob(f".{name}.*.tmp"):
+            try:
+                tmp.unlink()
+            except OSError:
+                pass
+
+
+def _resume_command(args: argparse.Namespace, out: Path) -> str:
+    import shlex
+
+    parts = ["sphlab", "run", args.config, "-o", str(out)]
+    for item in args.set or []:
+        parts += ["--set", item]
+    parts += [flag for flag, on in (("--quick", args.quick), ("--no-plots", args.no_plots),
+                                    ("--no-progress", args.no_progress)) if on]
+    return shlex.join([*parts, "--resume"])
+
+
 def cmd_run(args: argparse.Namespace) -> int:
+    try:
+        return _run(args)
+    except KeyboardInterrupt:
+        print("\nsphlab run: interrupted before the run started or while writing; the "
+              "last flushed dataset and checkpoint (if any) are intact", file=sys.stderr)
+        return 130
+
+
+def _run(args: argparse.Namespace) -> int:
     from . import config as C
+    from .checkpoint import CheckpointError, checkpoint_path
     from .output import write_atomic
-    from .registry import PluginError
     from .simulation import BadInitialState, Simulation
 
     try:
@@ -38,34 +88,88 @@ def cmd_run(args: argparse.Namespace) -> int:
         cfg = C.load(args.config, overrides, quick=args.quick)
     except C.ConfigError as exc:
         return _bad(str(exc))
+    except Exception as exc:  # last resort: bad input never ends in a traceback
+        return _bad(f"configuration {args.config!r}: {type(exc).__name__}: "
+                    f"{C.short_repr(str(exc))}")
     out = Path(args.output) if args.output else Path("out") / (
         Path(args.config).stem + ("_quick" if args.quick else "") + ".nc")
-    if out.suffix != ".nc":
-        return _bad(f"-o {str(out)!r}: the run dataset must end in .nc")
+    problem = _output_problem(out)
+    if problem:
+        return _bad(problem)
+    if getattr(args, "vtk", False):
+        try:
+            from .vtk import require_meshio
+
+            require_meshio()
+        except ImportError as exc:
+            return _bad(str(exc))
     try:
         sim = Simulation(cfg)
-    except (BadInitialState, PluginError, ValueError) as exc:
+    except BadInitialState as exc:
         return _bad(str(exc))
+    except Exception as exc:  # a plugin that fails on this input: bad input, named
+        return _bad(f"scene ({cfg.scene.name}): building the case failed: "
+                    f"{type(exc).__name__}: {exc}")
+    ckpt = checkpoint_path(out)
+    _remove_stale_temporaries(out)
+    if args.resume:
+        try:
+            used = sim.restore(ckpt)
+        except CheckpointError as exc:
+            hint = ""
+            if out.is_file() and not ckpt.exists():
+                hint = " (a finished run removes its checkpoints; its dataset is there)"
+            return _bad(f"--resume: {exc}{hint}")
+        for msg in sim.restore_problems:
+            print(f"sphlab run: warning: {msg}; using the previous checkpoint",
+                  file=sys.stderr)
+        print(f"sphlab run: resuming from {used} at step {sim.state.step}, "
+              f"t = {sim.state.t:.6g} s", file=sys.stderr)
+    elif ckpt.exists():
+        print(f"sphlab run: note: {ckpt} (an earlier run) exists; starting afresh "
+              "(pass --resume to continue it instead)", file=sys.stderr)
     print(f"sphlab run: {cfg.scene.name}, {sim.setup.n} particles, dt = {cfg.time.dt}, "
           f"t_end = {cfg.time.t_end}, kernel {cfg.kernel.name}, laplacian "
           f"{cfg.laplacian.name}, solver {cfg.solver.name}", file=sys.stderr)
-    status = sim.run(progress=None if not args.no_progress else False)
+    status = sim.run(progress=None if not args.no_progress else False, output=out)
     ds = sim.dataset()
     write_atomic(ds, out)
     print(f"wrote {out}", file=sys.stderr)
-    if not args.no_plots:
-        from .plotting import run_figures
+    if getattr(args, "vtk", False):
+        from .vtk import write_vtk
 
-        for p in run_figures(ds, out.parent, out.stem):
-            print(f"wrote {p}", file=sys.stderr)
+        print(f"wrote {write_vtk(ds, out.parent, out.stem)}", file=sys.stderr)
+    if status.status != "interrupted":
+        sim.remove_checkpoints()
+    if status.traceback:
+        print(f"sphlab run: the run crashed; the traceback is in the dataset attribute "
+              f"status_traceback of {out}", file=sys.stderr)
+    if not args.no_plots:
+        try:
+            from .plotting import run_figures
+
+            for p in run_figures(ds, out.parent, out.stem):
+                print(f"wrote {p}", file=sys.stderr)
+        except Exception as exc:  # figures are a convenience: never lose the run for them
+            print(f"sphlab run: warning: the figures failed: {type(exc).__name__}: {exc}",
+                  file=sys.stderr)
     ms = ds.attrs["median_step_seconds"] * 1e3
     it = ds["solver_iterations"].values[1:]
     print(f"status: {status.status}{' (' + status.reason + ')' if status.reason else ''}; "
           f"t = {sim.state.t:.4g} s after {sim.state.step} steps; median step "
           f"{ms:.1f} ms; solver iterations median {float(_median(it)):.0f}; "
           f"max speed {float(ds['max_speed'].values[-1]):.5g}")
+    if status.particles:
+        print(f"particles involved: {status.particles[:10]}"
+              f"{' ...' if len(status.particles) > 10 else ''}")
     if status.status == "interrupted":
-        print("interrupted: the dataset holds the run up to now", file=sys.stderr)
+        if ckpt.exists():
+            print(f"interrupted: {out} holds the run up to step {sim.state.step}; resume "
+                  f"with:\n  {_resume_command(args, out)}", file=sys.stderr)
+        else:
+            print(f"interrupted: {out} holds the run up to now; no checkpoint was written "
+                  "(checkpoint.every_steps and every_minutes are 0), so a rerun starts "
+                  "from t = 0", file=sys.stderr)
         return 130
     return EXIT_OK if status.status == "ok" else EXIT_DIVERGED
 
@@ -160,6 +264,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--resume", action="store_true",
                    help="continue from the last checkpoint of this output")
+    r.add_argument("--vtk", action="store_true",
+                   help="also write the snapshots as VTK point clouds (.vtu + .pvd)")
     r.set_defaults(func=cmd_run)
 
     b = sub.add_parser("bench", help="run a comparison study")

@@ -8,12 +8,15 @@ a :class:`ConfigError` naming the dotted key, the value and the accepted choices
 from __future__ import annotations
 
 import copy
+import inspect
 import math
+import reprlib
+import typing
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
 
 from . import registry
 
@@ -25,10 +28,26 @@ class ConfigError(ValueError):
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_default=True)
 
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_numbers(cls, v: Any, info: Any) -> Any:
+        """pydantic's lax mode reads ``true`` as 1 for int and float fields: refuse it."""
+        if isinstance(v, bool):
+            ann = cls.model_fields[info.field_name].annotation
+            if ann in (int, float):
+                raise ValueError(f"must be a number, not the boolean {v}")
+        return v
+
 
 def _finite(v: float) -> float:
     if v is not None and not math.isfinite(v):
         raise ValueError("must be a finite number")
+    return v
+
+
+def _not_nan(v: float) -> float:
+    if v is not None and math.isnan(v):
+        raise ValueError("must be a number, not NaN (.inf switches the check off)")
     return v
 
 
@@ -71,6 +90,20 @@ class ChecksCfg(_Strict):
     density_error_max: float = Field(1.0, gt=0.0, description="stop past this density error")
     solver_failures_max: int = Field(20, ge=1, description="consecutive unconverged solves")
     outside_tolerance: float = Field(0.5, ge=0.0, description="units of dx beyond a wall")
+    energy_growth_max: float = Field(
+        10.0, gt=1.0, description="stop when the kinetic energy exceeds this multiple of the "
+        "energy available to the flow (initial kinetic + M g H + M U_wall^2 / 2)")
+    _nonan = field_validator("cfl_max", "density_error_max", "outside_tolerance",
+                             "energy_growth_max")(_not_nan)
+
+
+class CheckpointCfg(_Strict):
+    """When a run writes its checkpoint (and flushes its dataset); 0 switches a trigger off."""
+
+    every_steps: int = Field(1000, ge=0, description="checkpoint every k steps (0 = off)")
+    every_minutes: float = Field(10.0, ge=0.0,
+                                 description="checkpoint every m wall-clock minutes (0 = off)")
+    _fin = field_validator("every_minutes")(_finite)
 
 
 class KernelCfg(BaseModel):
@@ -95,6 +128,7 @@ class RunConfig(_Strict):
     numerics: NumericsCfg = NumericsCfg()
     shifting: ShiftingCfg = ShiftingCfg()
     checks: ChecksCfg = ChecksCfg()
+    checkpoint: CheckpointCfg = CheckpointCfg()
     seed: int = Field(0, ge=0)
 
     def plugin_params(self, section: str) -> dict[str, Any]:
@@ -108,22 +142,43 @@ def _fmt_loc(loc: tuple) -> str:
     return ".".join(str(p) for p in loc)
 
 
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxstring, _REPR.maxother = 2, 60, 60
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = _REPR.maxset = 4
+
+
+def short_repr(value: Any) -> str:
+    """A bounded repr of a user value for error messages (junk can be huge or deep)."""
+    try:
+        return _REPR.repr(value)
+    except Exception:  # a value whose repr fails is still reported by its type
+        return f"<{type(value).__name__}>"
+
+
+def _accepted_keys(parent: tuple) -> str:
+    model: Any = RunConfig
+    try:
+        for p in parent:
+            model = model.model_fields[p].annotation
+        return ", ".join(model.model_fields)
+    except (KeyError, AttributeError, TypeError):
+        return "(see INTERFACE.md)"
+
+
 def format_validation_error(exc: ValidationError) -> str:
     lines = []
     for err in exc.errors():
-        key = _fmt_loc(err["loc"])
+        key = _fmt_loc(err["loc"]) or "(top level)"
         val = err.get("input")
         msg = err["msg"]
         if err["type"] == "extra_forbidden":
-            parent = err["loc"][:-1]
-            model = RunConfig
-            for p in parent:
-                model = model.model_fields[p].annotation
-            accepted = ", ".join(model.model_fields)
-            msg = f"unknown key; accepted keys here: {accepted}"
-            lines.append(f"{key}: {msg}")
+            accepted = _accepted_keys(tuple(err["loc"][:-1]))
+            lines.append(f"{key}: unknown key; accepted keys here: {accepted}")
             continue
-        lines.append(f"{key} = {val!r}: {msg}")
+        if err["type"] == "missing":
+            lines.append(f"{key}: missing")
+            continue
+        lines.append(f"{key} = {short_repr(val)}: {msg}")
     return "invalid configuration:\n  " + "\n  ".join(lines)
 
 
@@ -177,6 +232,10 @@ def load_yaml(path: str | Path) -> dict:
         raise ConfigError(f"{p}: not valid YAML: {exc}") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{p}: not a text file") from None
+    except RecursionError:
+        raise ConfigError(f"{p}: YAML nested too deeply to be a configuration") from None
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot be read: {exc.strerror or exc}") from None
     if data is None:
         data = {}
     if not isinstance(data, dict):
@@ -213,11 +272,8 @@ def resolve(raw: dict, overrides: dict[str, Any] | None = None, quick: bool = Fa
                           "scene: {name: vortex_spindown}; installed scenes: "
                           + ", ".join(registry.list_plugins("scenes")))
     if not isinstance(scene["name"], str):
-        raise ConfigError(f"scene.name = {scene['name']!r}: must be a string")
-    try:
-        scene_cls = registry.get_plugin_class("scenes", scene["name"])
-    except registry.PluginError as exc:
-        raise ConfigError(f"scene.name: {exc}") from None
+        raise ConfigError(f"scene.name = {short_repr(scene['name'])}: must be a string")
+    scene_cls = _plugin_class("scene", scene["name"])
     base: dict = {}
     for k, v in scene_cls.defaults.items():
         set_dotted(base, k, v)
@@ -235,24 +291,86 @@ def resolve(raw: dict, overrides: dict[str, Any] | None = None, quick: bool = Fa
     for section in ("kernel", "laplacian", "solver", "scene"):
         group = registry.SECTION_GROUP[section]
         name = getattr(cfg, section).name
-        try:
-            cls = registry.get_plugin_class(group, name)
-        except registry.PluginError as exc:
-            raise ConfigError(f"{section}.name: {exc}") from None
+        cls = _plugin_class(section, name)
         accepted = cls.param_defaults()
         for key in cfg.plugin_params(section):
             if key not in accepted:
                 raise ConfigError(
-                    f"{section}.{key}: unknown key for {section} {name!r}; accepted: "
-                    + ", ".join(["name"] + (["h_ratio"] if section == "kernel" else [])
-                                + list(accepted)))
+                    f"{section}.{key if isinstance(key, str) else short_repr(key)}: unknown key for {section} {name!r}; "
+                    "accepted: " + ", ".join(["name"] + (["h_ratio"] if section == "kernel"
+                                                         else []) + list(accepted)))
+        params = _validate_plugin_params(section, cls, cfg.plugin_params(section))
+        getattr(cfg, section).__pydantic_extra__.update(params)
         try:
-            registry.create(group, name, **cfg.plugin_params(section))
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"{section}: {exc}") from None
+            registry.create(group, name, **params)
+        except Exception as exc:  # the plugin's own validation: report, never a traceback
+            raise ConfigError(f"{section} ({name}): {exc}") from None
     if cfg.time.dt > cfg.time.t_end:
         raise ConfigError(f"time.dt = {cfg.time.dt}: larger than time.t_end = {cfg.time.t_end}")
     return cfg
+
+
+def _plugin_class(section: str, name: str) -> type:
+    """The plugin class of a section's ``name``; any failure (unknown name, a ``module:Class``
+    that does not import) is a :class:`ConfigError` naming ``<section>.name``."""
+    group = registry.SECTION_GROUP[section]
+    try:
+        return registry.get_plugin_class(group, name)
+    except registry.PluginError as exc:
+        raise ConfigError(f"{section}.name: {exc}") from None
+    except Exception as exc:  # importing a module:Class can raise anything
+        raise ConfigError(f"{section}.name = {short_repr(name)}: cannot load it: "
+                          f"{type(exc).__name__}: {exc}") from None
+
+
+def _param_types(cls: type) -> dict[str, Any]:
+    """Annotated (or default-inferred) types of a plugin's constructor parameters."""
+    try:
+        hints = typing.get_type_hints(cls.__init__)
+    except Exception:  # unresolvable annotations: fall back to the defaults' types
+        hints = {}
+    out: dict[str, Any] = {}
+    for pname, default in cls.param_defaults().items():
+        if pname in hints:
+            out[pname] = hints[pname]
+        elif default is not inspect.Parameter.empty and default is not None and type(
+                default) in (bool, int, float, str):
+            out[pname] = float if type(default) is int else type(default)
+    return out
+
+
+_LAX = ConfigDict(allow_inf_nan=False)
+
+
+def _validate_plugin_params(section: str, cls: type, params: dict[str, Any]
+                            ) -> dict[str, Any]:
+    """Check each plugin parameter against the constructor's annotation (pydantic, lax:
+    ``"1e-8"`` is read as a float, ``true`` is not a number, NaN/Inf are refused);
+    returns the converted values. Parameters whose annotation pydantic cannot handle
+    (arrays, callables) are passed through for the plugin to check."""
+    types = _param_types(cls)
+    out = dict(params)
+    for key, value in params.items():
+        ann = types.get(key)
+        if ann is None or ann is typing.Any:
+            continue
+        try:
+            adapter = TypeAdapter(ann, config=_LAX)
+        except Exception:
+            continue
+        if isinstance(value, bool) and ann in (int, float):
+            raise ConfigError(f"{section}.{key} = {value!r}: must be a number, not a boolean")
+        try:
+            out[key] = adapter.validate_python(value)
+        except ValidationError as exc:
+            msg = "; ".join(e["msg"] for e in exc.errors())
+            raise ConfigError(f"{section}.{key} = {short_repr(value)}: {msg} (the "
+                              f"{section} {cls.__name__} takes {_type_name(ann)})") from None
+    return out
+
+
+def _type_name(ann: Any) -> str:
+    return getattr(ann, "__name__", None) or str(ann).replace("typing.", "")
 
 
 def load(path: str | Path, overrides: dict[str, Any] | None = None, quick: bool = False

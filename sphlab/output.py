@@ -34,9 +34,15 @@ def _attr(value: Any) -> Any:
     return repr(value)
 
 
-def run_dataset(sim) -> xr.Dataset:
-    """Assemble the run dataset of a :class:`sphlab.simulation.Simulation`."""
-    from .simulation import SNAPSHOT_VARS, TIME_VARS
+def run_dataset(sim, partial: bool = False) -> xr.Dataset:
+    """Assemble the run dataset of a :class:`sphlab.simulation.Simulation`.
+
+    ``status`` is ``ok``, ``diverged`` or ``failed`` (an interrupted run is ``failed`` with
+    ``status_reason`` saying so); ``partial`` marks a flush of a run still going as
+    ``incomplete``. ``status_particles`` (variable) lists the particles involved in a stop;
+    ``snapshot_flag`` tells regular output snapshots from the state at a stop.
+    """
+    from .simulation import SNAP_OUTPUT, SNAP_STOPPED, SNAPSHOT_VARS, TIME_VARS
 
     rec = sim.records
     t = np.asarray(rec["time"], dtype=float)
@@ -64,6 +70,18 @@ def run_dataset(sim) -> xr.Dataset:
         data_vars[f"particle_{name}"] = xr.Variable(
             "particle", np.asarray(getattr(sim.setup, name), dtype=float),
             {"units": units, "long_name": long_name})
+    flags = np.asarray(getattr(sim, "snap_flags", [SNAP_OUTPUT] * len(snaps)), dtype=np.int8)
+    data_vars["snapshot_flag"] = xr.Variable(
+        "snapshot", flags,
+        {"units": "1", "long_name": "kind of snapshot",
+         "flag_values": np.asarray([SNAP_OUTPUT, SNAP_STOPPED], dtype=np.int8),
+         "flag_meanings": "output_time state_at_stop"})
+    st = sim.status
+    involved = np.asarray(st.particles[:100], dtype=np.int64)
+    data_vars["status_particles"] = xr.Variable(
+        "involved", involved,
+        {"units": "1", "long_name": "indices of the particles involved in the stop "
+         "(diverged or failed run; empty otherwise)"})
     coords = {
         "time": xr.Variable("time", t, {"units": "s", "long_name": "simulated time"}),
         "snapshot_time": xr.Variable("snapshot", np.asarray(sim.snap_times, dtype=float),
@@ -72,14 +90,21 @@ def run_dataset(sim) -> xr.Dataset:
                                 {"units": "1", "long_name": "particle index"}),
     }
     cfg = sim.cfg
-    st = sim.status
     steps = np.asarray(rec["step_seconds"][1:], dtype=float)
+    status, reason = st.status, st.reason
+    if status == "interrupted":
+        status, reason = "failed", reason or "interrupted"
+    elif partial and status == "ok":
+        status = "incomplete"
+        reason = (f"flushed at step {sim.state.step}, t = {sim.state.t:.6g} s of "
+                  f"{cfg.time.t_end:g} s; the run was still going")
     attrs: dict[str, Any] = {
         "Conventions": "CF-1.8",
         "title": f"sphlab run: {cfg.scene.name}",
-        "status": st.status if st.status != "interrupted" else "failed",
-        "status_reason": st.reason or ("interrupted" if st.status == "interrupted" else ""),
-        "status_step": int(st.step),
+        "status": status,
+        "status_reason": reason,
+        "status_step": int(st.step if st.step >= 0 else sim.state.step),
+        "status_time": float(st.time if np.isfinite(st.time) else sim.state.t),
         "status_particles": np.asarray(st.particles[:20] or [-1], dtype=np.int64),
         "config": to_yaml(cfg),
         "n_particles": int(sim.setup.n),
@@ -103,20 +128,51 @@ def run_dataset(sim) -> xr.Dataset:
     attrs.update(versions())
     for k, v in sim.setup.extra.items():
         attrs[f"setup_{k}"] = _attr(v)
+    if getattr(st, "traceback", ""):
+        attrs["status_traceback"] = st.traceback
+    if getattr(sim, "resumed_at", None):
+        attrs["resumed_at_steps"] = np.asarray(sim.resumed_at, dtype=np.int64)
     ds = xr.Dataset(data_vars, coords=coords, attrs=attrs)
-    for k, v in sim.scene.metrics(ds).items():
-        ds.attrs[f"metric_{k}"] = float(v)
+    try:
+        metrics = sim.scene.metrics(ds)
+        for k, v in metrics.items():
+            ds.attrs[f"metric_{k}"] = float(v)
+    except Exception as exc:  # a metric must never cost the dataset
+        ds.attrs["metric_error"] = f"{type(exc).__name__}: {exc}"
     return ds
 
 
+def _read_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+#: permissions of written files: what open() would give (mkstemp makes them 0600)
+FILE_MODE = 0o666 & ~_read_umask()
+
+
+def fsync_file(path: str | Path) -> None:
+    """Flush a written file to the disk (before it is renamed into place)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def write_atomic(ds: xr.Dataset, path: str | Path) -> Path:
-    """Write netCDF4 to a temporary file beside ``path`` and rename it into place."""
+    """Write netCDF4 to a temporary file beside ``path``, fsync it and rename it into
+    place: a reader (or a run killed at any moment) sees the old file or the new one,
+    never a partial one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
         ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4")
+        os.chmod(tmp, FILE_MODE)
+        fsync_file(tmp)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

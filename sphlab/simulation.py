@@ -1,19 +1,35 @@
-"""One simulation from a resolved configuration: build, step, watch, record.
+"""One simulation from a resolved configuration: build, step, watch, record, checkpoint.
 
 A :class:`Simulation` builds the plugins and the scene from a :class:`RunConfig`, advances
-the :class:`~sphlab.stepper.ISPHStepper` to ``t_end``, records the time series and the
-snapshots, stops a diverging run with its reason, and returns the run dataset.
+the :class:`~sphlab.stepper.ISPHStepper` until the simulated time reaches ``t_end``
+(``self.stepper.dt`` is the step, read before every step, so it may vary), records the time
+series and the snapshots (at every multiple of ``output_every`` crossed), stops a
+diverging run with its reason, the step and the particles involved, writes checkpoints
+(see :mod:`sphlab.checkpoint`) and returns the run dataset.
+
+Ctrl-C and SIGTERM are deferred to the end of the step in progress (a second Ctrl-C
+aborts at once); the run then stops with status ``interrupted`` and, when checkpointing,
+writes a checkpoint it can be resumed from. Any exception inside the loop stops the run
+with status ``failed`` and the exception as the reason (the traceback is kept).
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
+import signal
 import sys
+import threading
 import time
+import traceback
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from . import operators as op
 from . import registry
 from .config import RunConfig
 from .interfaces import Kernel, Laplacian, Scene, SceneSetup, Solver
@@ -34,6 +50,7 @@ TIME_VARS: dict[str, tuple[str, str]] = {
     "operator_seconds": ("s", "wall time of the SPH operators and PPE assembly"),
     "step_seconds": ("s", "wall time of the whole step"),
     "cfl": ("1", "CFL number max|v| dt / dx"),
+    "dt": ("s", "time step taken to reach this time (0 at t = 0)"),
 }
 
 SNAPSHOT_VARS: dict[str, tuple[str, str]] = {
@@ -44,6 +61,11 @@ SNAPSHOT_VARS: dict[str, tuple[str, str]] = {
     "p": ("Pa", "pressure (defined up to a constant; zero mean)"),
     "phase": ("1", "phase label (0 = first fluid)"),
 }
+
+#: snapshot kinds (dataset variable ``snapshot_flag``)
+SNAP_OUTPUT, SNAP_STOPPED = 0, 1
+#: at most this many particle indices are kept for a stop
+MAX_INVOLVED = 100
 
 
 class BadInitialState(ValueError):
@@ -56,15 +78,21 @@ class RunStatus:
     reason: str = ""
     step: int = -1
     particles: list[int] = field(default_factory=list)
+    time: float = float("nan")  # simulated time of the stop (s)
+    traceback: str = ""  # of a crash inside the loop
 
 
 def make_plugins(cfg: RunConfig) -> tuple[Kernel, Laplacian, Solver, Scene]:
     """Instantiate the four plugins named in the configuration."""
     kernel = registry.create("kernels", cfg.kernel.name, **cfg.plugin_params("kernel"))
     lap = registry.create("laplacians", cfg.laplacian.name, **cfg.plugin_params("laplacian"))
-    solver = registry.create("solvers", cfg.solver.name, **cfg.plugin_params("solver"))
+    solver = make_solver(cfg)
     scene = registry.create("scenes", cfg.scene.name, **cfg.plugin_params("scene"))
     return kernel, lap, solver, scene  # type: ignore[return-value]
+
+
+def make_solver(cfg: RunConfig) -> Solver:
+    return registry.create("solvers", cfg.solver.name, **cfg.plugin_params("solver"))  # type: ignore[return-value]
 
 
 def numerics_from(cfg: RunConfig) -> Numerics:
@@ -78,27 +106,96 @@ def numerics_from(cfg: RunConfig) -> Numerics:
 
 
 def validate_setup(setup: SceneSetup) -> None:
-    """Reject NaN fields and particles outside the box before anything runs."""
+    """Reject malformed scenes (shapes, NaN fields, particles outside the box, non-positive
+    masses) before anything runs; every message starts with ``scene:``."""
+    try:
+        x = np.asarray(setup.x, dtype=float)
+        n = len(np.asarray(setup.m))
+    except (TypeError, ValueError) as exc:
+        raise BadInitialState(f"scene: the initial fields are not numeric arrays ({exc})"
+                              ) from None
+    if n == 0:
+        raise BadInitialState("scene: no particles were placed")
+    shapes = {"x": (n, 2), "v": (n, 2), "m": (n,), "rho": (n,), "mu": (n,), "phase": (n,)}
+    for name, shape in shapes.items():
+        a = np.asarray(getattr(setup, name))
+        if a.shape != shape:
+            raise BadInitialState(f"scene: initial field {name!r} has shape {a.shape}, "
+                                  f"expected {shape}")
+        if name != "phase" and a.dtype.kind not in "biuf":
+            raise BadInitialState(f"scene: initial field {name!r} is not numeric "
+                                  f"(dtype {a.dtype})")
     for name in ("x", "v", "m", "rho", "mu"):
         a = np.asarray(getattr(setup, name), dtype=float)
         if not np.all(np.isfinite(a)):
+            bad = np.flatnonzero(~np.isfinite(a.reshape(n, -1)).all(axis=1))
             raise BadInitialState(f"scene: initial field {name!r} has NaN or Inf "
-                                  f"({int(np.sum(~np.isfinite(a)))} values)")
-    x0, x1, y0, y1 = setup.bounds
-    out = ((setup.x[:, 0] < x0) | (setup.x[:, 0] > x1) | (setup.x[:, 1] < y0)
-           | (setup.x[:, 1] > y1))
+                                  f"({len(bad)} particles, first indices "
+                                  f"{bad[:5].tolist()})")
+    try:
+        x0, x1, y0, y1 = (float(b) for b in setup.bounds)
+    except (TypeError, ValueError):
+        raise BadInitialState(f"scene: bounds {setup.bounds!r} must be four numbers "
+                              "(x_min, x_max, y_min, y_max)") from None
+    if not (all(map(math.isfinite, (x0, x1, y0, y1))) and x0 < x1 and y0 < y1):
+        raise BadInitialState(f"scene: bounds {setup.bounds!r} must be finite with "
+                              "x_min < x_max and y_min < y_max")
+    if not (math.isfinite(float(setup.dx)) and float(setup.dx) > 0):
+        raise BadInitialState(f"scene: particle spacing dx = {setup.dx!r} must be > 0")
+    missing = {"left", "right", "bottom", "top"} - set(setup.sides)
+    if missing:
+        raise BadInitialState(f"scene: sides {sorted(missing)} have no boundary condition")
+    out = (x[:, 0] < x0) | (x[:, 0] > x1) | (x[:, 1] < y0) | (x[:, 1] > y1)
     if np.any(out):
         idx = np.flatnonzero(out)[:5].tolist()
         raise BadInitialState(f"scene: {int(out.sum())} particles outside the domain "
-                              f"{setup.bounds} (first indices {idx})")
-    if np.any(setup.m <= 0) or np.any(setup.rho <= 0):
+                              f"{tuple(setup.bounds)} (first indices {idx})")
+    if np.any(np.asarray(setup.m) <= 0) or np.any(np.asarray(setup.rho) <= 0):
         raise BadInitialState("scene: masses and densities must be > 0")
-    if np.any(setup.mu < 0):
+    if np.any(np.asarray(setup.mu) < 0):
         raise BadInitialState("physics.viscosity: must be >= 0")
 
 
+class _DeferredSignals:
+    """Within the block, SIGINT and SIGTERM only set ``requested`` (the run stops cleanly
+    after the step in progress); a second SIGINT raises KeyboardInterrupt at once.
+    Signal handlers can only be installed in the main thread: elsewhere this is a no-op
+    and a KeyboardInterrupt is handled by the loop as a hard stop."""
+
+    def __init__(self) -> None:
+        self.requested: str = ""
+        self._old: dict[int, Any] = {}
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        if self.requested and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.requested = {signal.SIGINT: "Ctrl-C (SIGINT)",
+                          signal.SIGTERM: "SIGTERM"}.get(signum, f"signal {signum}")
+        print(f"\nsphlab: {self.requested} received: stopping after this step "
+              "(press Ctrl-C again to abort at once)", file=sys.stderr)
+
+    def __enter__(self) -> _DeferredSignals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                try:
+                    self._old[sig] = signal.signal(sig, self._handler)
+                except (ValueError, OSError):  # pragma: no cover - exotic platforms
+                    pass
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
 class Simulation:
-    """Builds and runs one case."""
+    """Builds and runs one case.
+
+    Public: ``cfg``, ``setup``, ``state``, ``stepper``, the plugins, ``records`` (time
+    series lists, key ``time`` and :data:`TIME_VARS`), ``diag_records`` (scene
+    diagnostics), ``snapshots``/``snap_times``, ``status``; :meth:`run`, :meth:`dataset`,
+    :meth:`write_checkpoint`, :meth:`restore`.
+    """
 
     def __init__(self, cfg: RunConfig) -> None:
         self.cfg = cfg
@@ -106,126 +203,417 @@ class Simulation:
         phys = cfg.physics
         self.setup = self.scene.build(cfg.particles.n, phys.viscosity, phys.gravity,
                                       seed=cfg.seed)
+        validate_setup(self.setup)
         if phys.viscosity_kind == "kinematic":
             # the configured value is nu; Morris's term takes mu = rho nu
             self.setup.mu = self.setup.mu * self.setup.rho
-        validate_setup(self.setup)
         self.h = cfg.kernel.h_ratio * self.setup.dx
-        self.dt = cfg.time.dt
+        self.dt = cfg.time.dt  # the configured (nominal) step; the step taken is stepper.dt
         self.stepper = ISPHStepper(self.setup, self.kernel, self.laplacian, self.solver,
                                    self.dt, self.h, numerics_from(cfg))
         self.state = State(x=self.setup.x.copy(), v=self.setup.v.copy(),
                            p=np.zeros(self.setup.n))
-        self.n_steps = int(round(cfg.time.t_end / self.dt))
-        self.snap_every = max(1, int(round(cfg.time.output_every / self.dt)))
+        #: simulated-time tolerance: a time within it of a target counts as reaching it
+        self.t_tol = 1e-6 * cfg.time.dt
+        self.n_steps = max(1, math.ceil((cfg.time.t_end - self.t_tol) / self.dt))
         self.records: dict[str, list] = {k: [] for k in ("time", *TIME_VARS)}
         self.diag_records: dict[str, list] = {}
         self.snapshots: list[dict[str, np.ndarray]] = []
         self.snap_times: list[float] = []
+        self.snap_flags: list[int] = []
         self.status = RunStatus()
+        self.wall_seconds = 0.0
+        self.resumed_at: list[int] = []
+        self.rng: np.random.Generator | None = None  # none used by the loop today
         self._unconverged = 0
+        self._next_snap = 0  # index k of the next output time k * output_every
+        self._last_dt = self.dt
+        self._solver_setup_matrix: Any = None
+        self._solver_setup_rng: Any = None
+        # pyamg draws from NumPy's legacy global RNG (random start vectors of its spectral
+        # radius estimates): the run owns a stream of its own, seeded by cfg.seed, swapped
+        # in while it steps, so results do not depend on who else used np.random
+        self._np_rng_state: Any = np.random.RandomState(cfg.seed).get_state()
+        self._rng_active = False
+        self._watch_solver()
+        self.energy_available = self._energy_available()
+        self.checkpoint_path: Path | None = None
+        self.output_path: Path | None = None
+
+    # ---------------------------------------------------------------- solver state
+    def _watch_solver(self) -> None:
+        """Remember the last matrix the solver was set up with: a checkpoint stores it
+        and a resumed run sets a fresh solver up with it, so the preconditioner the
+        resumed steps see is the one the uninterrupted run had (see checkpoint.py)."""
+        orig = self.solver.setup
+
+        @functools.wraps(orig)
+        def setup(A, *args, **kwargs):
+            self._solver_setup_matrix = A
+            self._solver_setup_rng = np.random.get_state()
+            return orig(A, *args, **kwargs)
+
+        self.solver.setup = setup  # type: ignore[method-assign]
+
+    def replace_solver(self, solver: Solver) -> None:
+        """Use another solver instance from now on (the stepper's too)."""
+        self.solver = solver
+        self.stepper.solver = solver
+        self._solver_setup_matrix = None
+        self._watch_solver()
+
+    @contextlib.contextmanager
+    def own_global_rng(self):
+        """Swap the run's stream of NumPy's global RNG in for the duration of the block."""
+        if self._rng_active:
+            yield
+            return
+        outer = np.random.get_state()
+        np.random.set_state(self._np_rng_state)
+        self._rng_active = True
+        try:
+            yield
+        finally:
+            self._np_rng_state = np.random.get_state()
+            self._rng_active = False
+            np.random.set_state(outer)
+
+    def global_rng_state(self) -> Any:
+        """The run's global-RNG stream state now (``np.random.get_state()`` format)."""
+        return np.random.get_state() if self._rng_active else self._np_rng_state
 
     # ---------------------------------------------------------------- recording
     def kinetic_energy(self) -> float:
         return float(0.5 * np.sum(self.setup.m * np.sum(self.state.v**2, axis=1)))
 
-    def record(self, rep: StepReport | None) -> None:
+    def _energy_available(self) -> float:
+        """Energy the flow can draw on: initial kinetic + M |g| H (H the box diagonal)
+        + M U_wall^2 / 2; a kinetic energy far above it is a blow-up."""
+        s = self.setup
+        M = float(np.sum(s.m))
+        g = 0.0 if s.gravity is None else float(np.linalg.norm(s.gravity))
+        x0, x1, y0, y1 = (float(b) for b in s.bounds)
+        U = max((abs(float(side.velocity)) for side in s.sides.values()), default=0.0)
+        return self.kinetic_energy() + M * g * math.hypot(x1 - x0, y1 - y0) + 0.5 * M * U**2
+
+    def _diagnostics(self) -> dict[str, float]:
+        try:
+            return {k: float(v) for k, v in
+                    self.scene.diagnostics(self.state, self.setup).items()}
+        except Exception:
+            if self._state_finite():
+                raise
+            return {k: float("nan") for k in self.diag_records}  # diverged state
+
+    def record(self, rep: StepReport | None, dt: float | None = None) -> None:
+        """Append one row of the time series (all values computed before any append)."""
         v = self.state.v
         speed = np.sqrt(np.sum(v * v, axis=1))
-        r = self.records
-        r["time"].append(self.state.t)
-        r["max_speed"].append(float(np.max(speed)) if speed.size else 0.0)
-        r["kinetic_energy"].append(self.kinetic_energy())
-        r["cfl"].append(r["max_speed"][-1] * self.dt / self.setup.dx)
         rep = rep or StepReport()
-        for k in ("divergence_before", "divergence_after", "density_error",
-                  "solver_iterations", "solver_residual", "solver_seconds", "setup_seconds",
-                  "neighbour_seconds", "operator_seconds", "step_seconds"):
-            r[k].append(getattr(rep, k))
-        for k, val in self.scene.diagnostics(self.state, self.setup).items():
-            self.diag_records.setdefault(k, []).append(float(val))
+        vmax = float(np.max(speed)) if speed.size else 0.0
+        dt_cfl = self.stepper.dt if dt is None else dt
+        row: dict[str, float] = {
+            "time": float(self.state.t), "max_speed": vmax,
+            "kinetic_energy": self.kinetic_energy(),
+            "cfl": vmax * dt_cfl / self.setup.dx, "dt": 0.0 if dt is None else float(dt)}
+        for k in TIME_VARS:
+            if k not in row:
+                row[k] = getattr(rep, k)
+        diag = self._diagnostics()
+        n_before = len(self.records["time"])
+        for k, val in row.items():
+            self.records[k].append(val)
+        for k in diag.keys() - self.diag_records.keys():  # a diagnostic appearing late
+            self.diag_records[k] = [float("nan")] * n_before
+        for k, lst in self.diag_records.items():
+            lst.append(diag.get(k, float("nan")))
 
-    def snapshot(self) -> None:
+    def _trim_records(self) -> None:
+        """After a hard stop in the middle of a record: equal lengths again."""
+        n = min(len(v) for v in self.records.values())
+        for lst in (*self.records.values(), *self.diag_records.values()):
+            del lst[n:]
+
+    def snapshot(self, flag: int = SNAP_OUTPUT) -> None:
         s = self.state
-        self.snap_times.append(s.t)
+        self.snap_times.append(float(s.t))
+        self.snap_flags.append(int(flag))
         self.snapshots.append({"x": s.x[:, 0].copy(), "y": s.x[:, 1].copy(),
                                "u": s.v[:, 0].copy(), "v": s.v[:, 1].copy(),
                                "p": s.p.copy(), "phase": self.setup.phase.copy()})
 
+    def _snapshot_after_step(self, final: bool, stop: RunStatus | None) -> None:
+        """Snapshots at every multiple of output_every the time crossed, at the end, and
+        (flagged) at a stop, unless the stopped state has NaN/Inf: that is not data."""
+        t = self.state.t
+        every = self.cfg.time.output_every
+        due = t >= self._next_snap * every - self.t_tol
+        if due:
+            self._next_snap = math.floor((t + self.t_tol) / every) + 1
+        if stop is not None:
+            if self._state_finite():
+                self.snapshot(SNAP_STOPPED)
+        elif due or (final and (not self.snap_times or self.snap_times[-1] != t)):
+            self.snapshot()
+
+    def _state_finite(self) -> bool:
+        s = self.state
+        return bool(np.isfinite(s.x).all() and np.isfinite(s.v).all()
+                    and np.isfinite(s.p).all())
+
     # ---------------------------------------------------------------- watching
-    def check(self, rep: StepReport) -> RunStatus | None:
-        """The divergence checks of one step; a status when the run must stop."""
+    def _outside_depth(self, x: np.ndarray) -> np.ndarray:
+        """How far (units of dx) each particle lies outside a non-periodic side."""
+        x0, x1, y0, y1 = self.setup.bounds
+        sides = self.setup.sides
+        depth = np.zeros(len(x))
+        with np.errstate(invalid="ignore"):
+            if sides["left"].kind != "periodic":
+                depth = np.maximum(depth, np.maximum(x0 - x[:, 0], x[:, 0] - x1))
+            if sides["bottom"].kind != "periodic":
+                depth = np.maximum(depth, np.maximum(y0 - x[:, 1], x[:, 1] - y1))
+        return np.nan_to_num(depth, nan=np.inf) / self.setup.dx
+
+    def _outside_particles(self, x_prev: np.ndarray | None, v_prev: np.ndarray | None,
+                           dt: float) -> list[int]:
+        """The particles that left the domain: outside now, else those whose move of this
+        step (x^t + dt (v^t + v^{t+1}) / 2, before the wall reflection) ended outside,
+        else the largest displacements of the step."""
+        s = self.state
+        depth = self._outside_depth(s.x)
+        if not np.any(depth > 0) and x_prev is not None and v_prev is not None \
+                and x_prev is not s.x:
+            depth = self._outside_depth(x_prev + 0.5 * dt * (v_prev + s.v))
+        if np.any(depth > 0):
+            idx = np.flatnonzero(depth > 0)
+            return idx[np.argsort(-depth[idx], kind="stable")][:MAX_INVOLVED].tolist()
+        if x_prev is not None and x_prev is not s.x:
+            d = np.linalg.norm(s.x - x_prev, axis=1)
+            return np.argsort(-d, kind="stable")[:20].tolist()
+        return []
+
+    def _density_particles(self, threshold: float) -> list[int]:
+        """Particles whose summation density is off by more than ``threshold``
+        (recomputed on the step's pairs only when the check fires)."""
+        pairs = getattr(self.stepper, "last_pairs", None)
+        if pairs is None:
+            return []
+        try:
+            rho_sum = op.summation_density(pairs, pairs.images.scalar(self.setup.m),
+                                           self.stepper.W0)
+            err = np.abs(rho_sum / self.setup.rho - 1.0)
+        except Exception:  # a stepper without these internals: no list, still stopped
+            return []
+        idx = np.flatnonzero(err > threshold)
+        return idx[np.argsort(-err[idx], kind="stable")][:MAX_INVOLVED].tolist()
+
+    def check(self, rep: StepReport, x_prev: np.ndarray | None = None,
+              v_prev: np.ndarray | None = None) -> RunStatus | None:
+        """The divergence checks of one step; a status when the run must stop.
+
+        In order: NaN/Inf in x, v or p; particles outside the domain; CFL number;
+        kinetic-energy blow-up; density error; consecutive unconverged pressure solves.
+        ``x_prev``/``v_prev`` (the state before the step) name the particles that left.
+        """
         c = self.cfg.checks
         s = self.state
-        step = s.step
+        step, t = s.step, float(s.t)
+        dt = self._last_dt
         for name, a in (("x", s.x), ("v", s.v), ("p", s.p)):
             bad = ~np.isfinite(a)
             if bad.any():
                 idx = np.flatnonzero(bad.reshape(len(a), -1).any(axis=1))
-                return RunStatus("diverged", f"NaN or Inf in {name}", step, idx[:20].tolist())
+                return RunStatus("diverged", f"NaN or Inf in {name} ({len(idx)} particles)",
+                                 step, idx[:MAX_INVOLVED].tolist(), t)
+        depth_now = float(self._outside_depth(s.x).max(initial=0.0))
+        depth = max(float(rep.max_outside), depth_now)
+        if depth > c.outside_tolerance:
+            where = ("lie outside" if depth_now > c.outside_tolerance else
+                     f"crossed a wall ({rep.n_reflected} reflected back)")
+            return RunStatus("diverged", f"particles left the domain: they {where}, deepest "
+                             f"{depth:.3g} dx > checks.outside_tolerance = "
+                             f"{c.outside_tolerance}", step,
+                             self._outside_particles(x_prev, v_prev, dt), t)
         speed = np.sqrt(np.sum(s.v**2, axis=1))
-        cfl = float(speed.max()) * self.dt / self.setup.dx if speed.size else 0.0
+        cfl = float(speed.max()) * dt / self.setup.dx if speed.size else 0.0
         if cfl > c.cfl_max:
-            idx = np.argsort(speed)[::-1][:20]
+            idx = np.flatnonzero(speed * dt / self.setup.dx > c.cfl_max)
+            idx = idx[np.argsort(-speed[idx], kind="stable")][:MAX_INVOLVED]
             return RunStatus("diverged", f"CFL number {cfl:.3g} above checks.cfl_max = "
-                             f"{c.cfl_max}", step, idx.tolist())
-        if rep.max_outside > c.outside_tolerance:
-            return RunStatus("diverged", f"particles left the domain ({rep.n_reflected} "
-                             f"crossed a wall, deepest {rep.max_outside:.3g} dx > "
-                             f"checks.outside_tolerance = {c.outside_tolerance})", step, [])
+                             f"{c.cfl_max}", step, idx.tolist(), t)
+        ke = self.kinetic_energy()
+        if self.energy_available > 0 and ke > c.energy_growth_max * self.energy_available:
+            e_i = 0.5 * self.setup.m * speed**2
+            idx = np.argsort(-e_i, kind="stable")[:20]
+            return RunStatus("diverged", f"kinetic energy blow-up: {ke:.3g} is "
+                             f"{ke / self.energy_available:.3g} times the energy available "
+                             f"({self.energy_available:.3g}) > checks.energy_growth_max = "
+                             f"{c.energy_growth_max}", step, idx.tolist(), t)
         if rep.density_error > c.density_error_max:
             return RunStatus("diverged", f"density error {rep.density_error:.3g} above "
-                             f"checks.density_error_max = {c.density_error_max}", step, [])
+                             f"checks.density_error_max = {c.density_error_max}", step,
+                             self._density_particles(c.density_error_max), t)
         self._unconverged = 0 if rep.solver_converged else self._unconverged + 1
         if self._unconverged >= c.solver_failures_max:
             return RunStatus("failed", f"pressure solver did not reach rtol in "
                              f"{self._unconverged} consecutive steps (last residual "
-                             f"{rep.solver_residual:.3g}, info {rep.solver_info})", step, [])
+                             f"{rep.solver_residual:.3g}, info {rep.solver_info}; "
+                             "checks.solver_failures_max = "
+                             f"{c.solver_failures_max})", step, [], t)
         return None
 
+    # ---------------------------------------------------------------- checkpoints
+    def _checkpoint_due(self, last_wall: float) -> bool:
+        ck = self.cfg.checkpoint
+        if self.checkpoint_path is None:
+            return False
+        if ck.every_steps and self.state.step % ck.every_steps == 0:
+            return True
+        return bool(ck.every_minutes) and time.monotonic() - last_wall >= 60 * ck.every_minutes
+
+    def write_checkpoint(self, path: str | Path | None = None, flush: bool = True) -> Path:
+        """Write the checkpoint (atomically, keeping the previous one) and, with ``flush``,
+        the run dataset so far (status ``incomplete``) when an output path is set."""
+        from .checkpoint import save
+
+        path = Path(path) if path is not None else self.checkpoint_path
+        if path is None:
+            raise ValueError("no checkpoint path: give one or run(output=...)")
+        written = save(self, path)
+        if flush and self.output_path is not None:
+            from .output import write_atomic
+
+            write_atomic(self.dataset(partial=True), self.output_path)
+        return written
+
+    def restore(self, path: str | Path) -> Path:
+        """Continue from a checkpoint file (or the newest readable one of a run's
+        checkpoint pair); returns the file used. Raises
+        :class:`sphlab.checkpoint.CheckpointError` when none is usable or the
+        configuration differs (the message names the differing keys)."""
+        from .checkpoint import load_latest, restore
+
+        data, used = load_latest(Path(path))
+        restore(self, data)
+        #: why newer checkpoint files were skipped (truncated, corrupt), if any
+        self.restore_problems: list[str] = data["problems"]
+        return used
+
     # ---------------------------------------------------------------- running
-    def run(self, progress: bool | None = None) -> RunStatus:
-        """Run to t_end (or until a check stops it); returns the final status."""
+    def run(self, progress: bool | None = None, *, output: str | Path | None = None,
+            checkpoint: str | Path | None = None) -> RunStatus:
+        """Run to t_end (or until a check stops it); returns the final status.
+
+        ``output``: the run dataset's path; the dataset is flushed there (status
+        ``incomplete``) at every checkpoint and the checkpoint goes beside it
+        (:func:`sphlab.checkpoint.checkpoint_path`) unless ``checkpoint`` names another
+        file. Without either, nothing is written. The final dataset is the caller's to
+        write (:meth:`dataset`).
+        """
+        from .checkpoint import checkpoint_path as _ckpt_for
+
+        ck = self.cfg.checkpoint
+        enabled = bool(ck.every_steps or ck.every_minutes)
+        self.output_path = Path(output) if output is not None else None
+        if checkpoint is not None:
+            self.checkpoint_path = Path(checkpoint)
+        elif self.output_path is not None and enabled:
+            self.checkpoint_path = _ckpt_for(self.output_path)
+        if not enabled:
+            self.checkpoint_path = None
         if progress is None:
             progress = sys.stderr.isatty()
+        t_end = float(self.cfg.time.t_end)
         bar = None
         if progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=self.n_steps, unit="step", desc=self.cfg.scene.name,
-                       dynamic_ncols=True)
+            bar = tqdm(total=t_end, initial=float(self.state.t), unit="s",
+                       desc=self.cfg.scene.name, dynamic_ncols=True,
+                       bar_format="{desc}: {percentage:3.0f}%|{bar}| t = {n:.4g}/{total:.4g}"
+                                  " s [{elapsed}<{remaining}{postfix}]")
         if not self.records["time"]:
             self.record(None)
             self.snapshot()
+            self._next_snap = 1
+        self.status = RunStatus()
         t_wall = time.perf_counter()
+        last_ckpt = time.monotonic()
+        signals = _DeferredSignals()
+        hard_stop = False  # stopped in the middle of a step: the state is not resumable
         try:
-            while self.state.step < self.n_steps:
-                rep = self.stepper.step(self.state)
-                stop = self.check(rep)
-                k = self.state.step
-                if k % self.cfg.time.record_every == 0 or stop or k == self.n_steps:
-                    self.record(rep)
-                if k % self.snap_every == 0 or k == self.n_steps or stop:
-                    if stop is None or math.isfinite(float(np.sum(self.state.x))):
-                        self.snapshot()
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(t=f"{self.state.t:.3f}", it=rep.solver_iterations,
-                                    refresh=False)
-                if stop is not None:
-                    self.status = stop
-                    break
-        except KeyboardInterrupt:
-            self.status = RunStatus("interrupted", "stopped by the user (Ctrl-C)",
-                                    self.state.step)
+            with signals, self.own_global_rng():
+                while True:
+                    if signals.requested:
+                        self.status = RunStatus(
+                            "interrupted", f"interrupted by {signals.requested} at step "
+                            f"{self.state.step}, t = {self.state.t:.6g} s",
+                            self.state.step, [], float(self.state.t))
+                        break
+                    remaining = t_end - self.state.t
+                    if remaining <= self.t_tol:
+                        break
+                    # (adaptive time stepping sets self.stepper.dt here, before the step)
+                    dt_nominal = float(self.stepper.dt)
+                    clipped = dt_nominal > remaining + self.t_tol
+                    dt = remaining if clipped else dt_nominal  # land on t_end exactly
+                    x_prev, v_prev = self.state.x, self.state.v
+                    if clipped:
+                        self.stepper.dt = dt
+                    try:
+                        rep = self.stepper.step(self.state)
+                    finally:
+                        if clipped:
+                            self.stepper.dt = dt_nominal
+                    self._last_dt = dt
+                    stop = self.check(rep, x_prev, v_prev)
+                    final = stop is not None or t_end - self.state.t <= self.t_tol
+                    if self.state.step % self.cfg.time.record_every == 0 or final:
+                        self.record(rep, dt)
+                    self._snapshot_after_step(final, stop)
+                    if bar is not None:
+                        bar.update(dt)
+                        bar.set_postfix(step=self.state.step, it=rep.solver_iterations,
+                                        refresh=False)
+                    if stop is not None:
+                        self.status = stop
+                        break
+                    if not final and self._checkpoint_due(last_ckpt):
+                        self.wall_seconds += time.perf_counter() - t_wall
+                        t_wall = time.perf_counter()
+                        self.write_checkpoint()
+                        last_ckpt = time.monotonic()
+        except KeyboardInterrupt:  # a second Ctrl-C, or outside the main thread
+            self._trim_records()
+            hard_stop = True
+            self.status = RunStatus("interrupted", f"aborted by Ctrl-C during step "
+                                    f"{self.state.step + 1}", self.state.step, [],
+                                    float(self.state.t))
+        except Exception as exc:  # a crash is recorded, never lost
+            hard_stop = True
+            self._trim_records()
+            self.status = RunStatus("failed", f"crashed during step {self.state.step + 1}: "
+                                    f"{type(exc).__name__}: {exc}", self.state.step, [],
+                                    float(self.state.t), traceback.format_exc())
         finally:
             if bar is not None:
                 bar.close()
-        self.wall_seconds = time.perf_counter() - t_wall
+        self.wall_seconds += time.perf_counter() - t_wall
+        if self.status.status == "interrupted" and self.checkpoint_path is not None \
+                and not hard_stop:
+            self.write_checkpoint(flush=False)  # consistent between steps; resumable
         return self.status
 
-    def dataset(self):
-        """The run dataset (see INTERFACE.md)."""
+    def remove_checkpoints(self) -> None:
+        """Delete this run's checkpoint files (a finished run does not need them)."""
+        from .checkpoint import remove
+
+        if self.checkpoint_path is not None:
+            remove(self.checkpoint_path)
+
+    def dataset(self, partial: bool = False):
+        """The run dataset (see INTERFACE.md); ``partial``: a flush of a run still going
+        (status ``incomplete``)."""
         from .output import run_dataset
 
-        return run_dataset(self)
+        return run_dataset(self, partial=partial)

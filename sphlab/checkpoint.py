@@ -1,0 +1,391 @@
+"""Checkpoints: everything a run needs to continue bit for bit, written atomically.
+
+A checkpoint is one ``.npz`` file (NumPy arrays, no pickles) beside the run dataset:
+``OUT.nc`` -> ``OUT.ckpt.npz``, the one before it kept as ``OUT.ckpt.prev.npz``. It holds
+
+- the :class:`~sphlab.stepper.State` (x, v, p, t, step) and the stepper's dt;
+- the records so far: time series, scene diagnostics, snapshots (with their times and
+  flags), the run counters (unconverged solves, next output time, wall time);
+- the solver's warm start: the pressure p (the next solve's x0) and the matrix the
+  solver was last set up with (its preconditioner / AMG hierarchy). pyamg hierarchies do
+  not pickle, so a resumed run sets a *fresh* solver up with that same matrix (the build
+  is deterministic) and copies back the solver's plain attributes (counters, flags,
+  shapes): the resumed steps are preconditioned exactly as the uninterrupted run's;
+- the plain attributes (numbers, strings, arrays, NumPy generators) of the scene, so
+  stateful diagnostics continue; the RNG state of the simulation when it has one;
+- the resolved configuration: a resume with a different configuration is refused,
+  naming the differing keys (``checkpoint.*`` may differ: it changes no result);
+- a fingerprint of the initial particle set-up, so a scene that builds differently
+  (another library version) is refused too.
+
+A stepper, solver or scene can take over its own part by defining
+``checkpoint_state() -> dict`` (values: JSON scalars, lists, NumPy arrays) and
+``restore_checkpoint_state(state)``.
+
+Writing: to a temporary file in the same directory, flushed and fsync'ed, then the
+current checkpoint is renamed to ``.prev`` and the new one renamed into place, so at any
+moment at least one complete checkpoint exists. Reading checks the zip CRCs; a truncated
+or corrupt checkpoint raises :class:`CheckpointError` and :func:`load_latest` falls back to
+the previous one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .output import FILE_MODE
+
+FORMAT = "sphlab-checkpoint"
+VERSION = 1
+#: configuration keys that may differ between a checkpoint and its resume
+FREE_KEYS = ("checkpoint.",)
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, unreadable or belongs to another configuration."""
+
+
+# --------------------------------------------------------------------------- paths
+def checkpoint_path(output: str | Path) -> Path:
+    """The checkpoint of a run dataset: ``OUT.nc`` -> ``OUT.ckpt.npz``."""
+    output = Path(output)
+    stem = output.name[:-3] if output.name.endswith(".nc") else output.name
+    return output.with_name(f"{stem}.ckpt.npz")
+
+
+def previous_path(path: str | Path) -> Path:
+    """The previous checkpoint kept beside ``path``: ``X.ckpt.npz`` -> ``X.ckpt.prev.npz``."""
+    path = Path(path)
+    stem = path.name[:-4] if path.name.endswith(".npz") else path.name
+    return path.with_name(f"{stem}.prev.npz")
+
+
+def remove(path: str | Path) -> None:
+    """Delete a checkpoint and its previous one (missing files are fine)."""
+    for p in (Path(path), previous_path(path)):
+        try:
+            p.unlink()
+        except FileNotFoundError:
+            pass
+
+
+# --------------------------------------------------------------------------- plain state
+def _encode(value: Any) -> tuple[str, Any] | None:
+    """("json", v) or ("array", a) for a value that can be stored; None to skip it."""
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return "json", value
+    if isinstance(value, np.ndarray):
+        return ("array", value) if value.dtype.kind in "biuf" else None
+    if isinstance(value, np.generic) and value.dtype.kind in "biuf":
+        return "json", {"__np__": value.dtype.str, "v": value.item()}
+    if isinstance(value, np.random.Generator):
+        return "json", {"__rng__": value.bit_generator.state}
+    if isinstance(value, (tuple, list)):
+        items = [_encode(v) for v in value]
+        if all(it is not None and it[0] == "json" for it in items):
+            return "json", {"__seq__": "tuple" if isinstance(value, tuple) else "list",
+                            "v": [it[1] for it in items]}  # type: ignore[index]
+    return None
+
+
+def _decode(value: Any) -> Any:
+    if isinstance(value, dict):
+        if "__np__" in value:
+            return np.dtype(value["__np__"]).type(value["v"])
+        if "__rng__" in value:
+            st = value["__rng__"]
+            g = np.random.Generator(getattr(np.random, st["bit_generator"])())
+            g.bit_generator.state = st
+            return g
+        if "__seq__" in value:
+            items = [_decode(v) for v in value["v"]]
+            return tuple(items) if value["__seq__"] == "tuple" else items
+    return value
+
+
+def _pack(prefix: str, state: dict[str, Any], arrays: dict[str, np.ndarray]) -> dict:
+    """Split a state dict into JSON (returned) and arrays (added under ``prefix``)."""
+    js: dict[str, Any] = {}
+    for k, v in state.items():
+        enc = _encode(v)
+        if enc is None:
+            continue
+        kind, payload = enc
+        if kind == "array":
+            name = f"{prefix}{len(js)}"
+            arrays[name] = payload
+            js[k] = {"__array__": name}
+        else:
+            js[k] = payload
+    return js
+
+
+def _unpack(js: dict[str, Any], arrays: dict[str, np.ndarray]) -> dict[str, Any]:
+    out = {}
+    for k, v in js.items():
+        if isinstance(v, dict) and "__array__" in v:
+            out[k] = arrays[v["__array__"]].copy()
+        else:
+            out[k] = _decode(v)
+    return out
+
+
+def _object_state(obj: Any) -> dict[str, Any]:
+    if callable(getattr(obj, "checkpoint_state", None)):
+        return dict(obj.checkpoint_state())
+    return dict(vars(obj))
+
+
+def _restore_object(obj: Any, state: dict[str, Any]) -> None:
+    if callable(getattr(obj, "restore_checkpoint_state", None)):
+        obj.restore_checkpoint_state(state)
+        return
+    for k, v in state.items():
+        if k in ("setup",):  # the wrapped method of the simulation's watcher
+            continue
+        setattr(obj, k, v)
+
+
+def _pack_legacy_rng(name: str, state: tuple, arrays: dict[str, np.ndarray]) -> dict:
+    """``np.random.get_state()`` (MT19937 keys array + position + Gaussian cache)."""
+    kind, keys, pos, has_gauss, cached = state
+    arrays[name] = np.asarray(keys, dtype=np.uint32)
+    return {"kind": kind, "keys": name, "pos": int(pos), "has_gauss": int(has_gauss),
+            "cached": float(cached)}
+
+
+def _unpack_legacy_rng(js: dict, arrays: dict[str, np.ndarray]) -> tuple:
+    return (js["kind"], arrays[js["keys"]].copy(), js["pos"], js["has_gauss"], js["cached"])
+
+
+# --------------------------------------------------------------------------- helpers
+def setup_fingerprint(setup: Any) -> str:
+    """sha256 of the initial particle set-up (positions, velocities, properties)."""
+    h = hashlib.sha256()
+    for name in ("x", "v", "m", "rho", "mu", "phase"):
+        a = np.ascontiguousarray(getattr(setup, name))
+        h.update(name.encode())
+        h.update(str(a.dtype).encode() + str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(d, dict):
+        return {prefix[:-1]: d}
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and v:
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def config_differences(saved: dict, current: dict) -> list[str]:
+    """Dotted keys whose values differ (``checkpoint.*`` excluded), as ``key: a -> b``."""
+    a, b = _flatten(saved), _flatten(current)
+    diffs = []
+    for k in sorted(set(a) | set(b)):
+        if k.startswith(FREE_KEYS):
+            continue
+        if a.get(k, "(unset)") != b.get(k, "(unset)"):
+            diffs.append(f"{k}: {a.get(k, '(unset)')!r} in the checkpoint, "
+                         f"{b.get(k, '(unset)')!r} now")
+    return diffs
+
+
+def _fsync_dir(directory: Path) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _atomic_savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, FILE_MODE)
+        if path.exists():
+            os.replace(path, previous_path(path))  # keep the last good one
+        os.replace(tmp, path)
+        _fsync_dir(path.parent)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+# --------------------------------------------------------------------------- save / load
+def save(sim: Any, path: str | Path) -> Path:
+    """Write the checkpoint of a :class:`~sphlab.simulation.Simulation`."""
+    import scipy.sparse as sp
+
+    from .simulation import SNAPSHOT_VARS
+
+    path = Path(path)
+    arrays: dict[str, np.ndarray] = {}
+    s = sim.state
+    arrays["state_x"] = np.asarray(s.x, dtype=float)
+    arrays["state_v"] = np.asarray(s.v, dtype=float)
+    arrays["state_p"] = np.asarray(s.p, dtype=float)
+    arrays["state_t"] = np.asarray(float(s.t))
+    rec_keys = list(sim.records)
+    for i, k in enumerate(rec_keys):
+        arrays[f"rec{i}"] = np.asarray(sim.records[k], dtype=float)
+    diag_keys = list(sim.diag_records)
+    for i, k in enumerate(diag_keys):
+        arrays[f"diag{i}"] = np.asarray(sim.diag_records[k], dtype=float)
+    n = sim.setup.n
+    for k in SNAPSHOT_VARS:
+        arrays[f"snap_{k}"] = (np.stack([snap[k] for snap in sim.snapshots])
+                               if sim.snapshots else np.zeros((0, n)))
+    arrays["snap_times"] = np.asarray(sim.snap_times, dtype=float)
+    arrays["snap_flags"] = np.asarray(sim.snap_flags, dtype=np.int8)
+    A = sim._solver_setup_matrix
+    solver_matrix = None
+    if A is not None:
+        A = sp.csr_matrix(A)
+        arrays["solverA_data"], arrays["solverA_indices"] = A.data, A.indices
+        arrays["solverA_indptr"] = A.indptr
+        solver_matrix = list(A.shape)
+    rng_now = _pack_legacy_rng("rng_now", sim.global_rng_state(), arrays)
+    rng_setup = (None if sim._solver_setup_rng is None else
+                 _pack_legacy_rng("rng_setup", sim._solver_setup_rng, arrays))
+    meta = {
+        "format": FORMAT, "version": VERSION,
+        "global_rng": rng_now, "solver_setup_rng": rng_setup,
+        "config": sim.cfg.model_dump(mode="json"),
+        "setup_fingerprint": setup_fingerprint(sim.setup),
+        "step": int(s.step), "t": float(s.t),
+        "records": rec_keys, "diagnostics": diag_keys,
+        "unconverged": int(sim._unconverged), "next_snap": int(sim._next_snap),
+        "last_dt": float(sim._last_dt), "wall_seconds": float(sim.wall_seconds),
+        "resumed_at": [int(k) for k in sim.resumed_at],
+        "stepper_dt": float(sim.stepper.dt),
+        "stepper": (_pack("stepper", sim.stepper.checkpoint_state(), arrays)
+                    if callable(getattr(sim.stepper, "checkpoint_state", None)) else None),
+        "solver_matrix": solver_matrix,
+        "solver": _pack("solver", _object_state(sim.solver), arrays),
+        "scene": _pack("scene", _object_state(sim.scene), arrays),
+        "rng": None if sim.rng is None else _encode(sim.rng)[1],  # type: ignore[index]
+    }
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    _atomic_savez(path, arrays)
+    return path
+
+
+def load(path: str | Path) -> dict[str, Any]:
+    """Read and check one checkpoint file: ``{"meta": ..., "arrays": ...}``."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"no checkpoint at {path}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        meta = json.loads(bytes(arrays.pop("meta")).decode())
+    except Exception as exc:
+        raise CheckpointError(f"checkpoint {path} is unreadable (truncated or corrupt): "
+                              f"{type(exc).__name__}: {exc}") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not an sphlab checkpoint")
+    if meta.get("version") != VERSION:
+        raise CheckpointError(f"checkpoint {path} has format version {meta.get('version')}, "
+                              f"this sphlab reads version {VERSION}")
+    return {"meta": meta, "arrays": arrays, "path": path}
+
+
+def load_latest(path: str | Path) -> tuple[dict[str, Any], Path]:
+    """The checkpoint at ``path``, or the previous one when it is unreadable; the data's
+    ``problems`` list says why the newer one was skipped."""
+    path = Path(path)
+    problems = []
+    for p in (path, previous_path(path)):
+        try:
+            data = load(p)
+        except CheckpointError as exc:
+            problems.append(str(exc))
+            continue
+        data["problems"] = problems
+        return data, p
+    raise CheckpointError("; ".join(problems))
+
+
+def restore(sim: Any, data: dict[str, Any]) -> None:
+    """Put a freshly built simulation into the checkpointed state."""
+    import scipy.sparse as sp
+
+    from .simulation import SNAPSHOT_VARS, make_solver
+
+    meta, arrays = data["meta"], data["arrays"]
+    where = data.get("path", "the checkpoint")
+    diffs = config_differences(meta["config"], sim.cfg.model_dump(mode="json"))
+    if diffs:
+        raise CheckpointError(f"{where} was written with another configuration; refusing "
+                              "to resume. Differing keys:\n  " + "\n  ".join(diffs))
+    if meta["setup_fingerprint"] != setup_fingerprint(sim.setup):
+        raise CheckpointError(f"{where}: the scene now builds a different initial particle "
+                              "set-up than the checkpointed run (another library version?); "
+                              "refusing to resume")
+    try:
+        s = sim.state
+        s.x, s.v, s.p = (arrays["state_x"].copy(), arrays["state_v"].copy(),
+                         arrays["state_p"].copy())
+        s.t = float(arrays["state_t"])
+        s.step = int(meta["step"])
+        sim.records = {k: arrays[f"rec{i}"].tolist() for i, k in enumerate(meta["records"])}
+        sim.diag_records = {k: arrays[f"diag{i}"].tolist()
+                            for i, k in enumerate(meta["diagnostics"])}
+        times = arrays["snap_times"]
+        sim.snap_times = times.tolist()
+        sim.snap_flags = arrays["snap_flags"].astype(int).tolist()
+        sim.snapshots = [{k: arrays[f"snap_{k}"][i].copy() for k in SNAPSHOT_VARS}
+                         for i in range(len(times))]
+        sim._unconverged = int(meta["unconverged"])
+        sim._next_snap = int(meta["next_snap"])
+        sim._last_dt = float(meta["last_dt"])
+        sim.wall_seconds = float(meta["wall_seconds"])
+        sim.resumed_at = [*meta["resumed_at"], int(meta["step"])]
+        sim.stepper.dt = float(meta["stepper_dt"])
+        if meta.get("stepper") is not None:
+            sim.stepper.restore_checkpoint_state(_unpack(meta["stepper"], arrays))
+        # the solver: fresh, set up with the checkpointed matrix, plain attributes back
+        sim.replace_solver(make_solver(sim.cfg))
+        solver_state = _unpack(meta["solver"], arrays)
+        _restore_object(sim.solver, solver_state)
+        if meta["solver_matrix"] is not None:
+            A = sp.csr_matrix((arrays["solverA_data"], arrays["solverA_indices"],
+                               arrays["solverA_indptr"]), shape=tuple(meta["solver_matrix"]))
+            outer = np.random.get_state()
+            try:  # the random numbers the original set-up drew, drawn again
+                if meta.get("solver_setup_rng") is not None:
+                    np.random.set_state(_unpack_legacy_rng(meta["solver_setup_rng"], arrays))
+                sim.solver.setup(A)
+            finally:
+                np.random.set_state(outer)
+            _restore_object(sim.solver, solver_state)
+        sim._np_rng_state = _unpack_legacy_rng(meta["global_rng"], arrays)
+        _restore_object(sim.scene, _unpack(meta["scene"], arrays))
+        if meta.get("rng") is not None:
+            sim.rng = _decode(meta["rng"])
+    except (KeyError, ValueError, TypeError, IndexError) as exc:
+        raise CheckpointError(f"{where} is incomplete or inconsistent: "
+                              f"{type(exc).__name__}: {exc}") from None
