@@ -74,6 +74,14 @@ def _as_csr(A: Any) -> sp.csr_matrix:
     return sp.csr_matrix(A, dtype=np.float64)
 
 
+def _pruned(A: sp.csr_matrix) -> sp.csr_matrix:
+    """A without explicit zeros (A itself when it has none)."""
+    if A.nnz and not np.all(A.data):
+        A = A.copy()
+        A.eliminate_zeros()
+    return A
+
+
 class _Projector:
     """Orthogonal projection onto the complement of a null-space vector n."""
 
@@ -448,7 +456,9 @@ class _AMGSolver(_BaseSolver):
         raise NotImplementedError
 
     def _rebuild(self, A: sp.csr_matrix) -> None:
-        self._ml = self._build(A)
+        # explicit zeros (a fixed sparsity pattern with pairs out of range) would count
+        # as connections in the strength graph: build from the pruned matrix
+        self._ml = self._build(_pruned(A))
         self._ml_shape = A.shape
         self._ml_matrix = A
         self._ml_B = self._want_B

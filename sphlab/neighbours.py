@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from .interfaces import Kernel, Side
@@ -33,10 +34,23 @@ class Images:
     a: np.ndarray  # (N+G, 2) velocity factor
     b: np.ndarray  # (N+G, 2) velocity offset
     n_fluid: int
+    #: position map x_image = sign * x[src] + shift (component-wise), (N+G, 2) each;
+    #: None for a cloud built by hand (then only the fluid part can be moved)
+    sign: np.ndarray | None = None
+    shift: np.ndarray | None = None
 
     @property
     def n_images(self) -> int:
         return len(self.src) - self.n_fluid
+
+    def positions(self, x: np.ndarray) -> np.ndarray:
+        """Positions of every point (N+G, 2) when the fluid particles are at x (N, 2):
+        the images follow their sources (a mirror or a shift is an isometry)."""
+        if self.n_images == 0:
+            return np.asarray(x, dtype=float)
+        if self.sign is None or self.shift is None:
+            raise ValueError("these images have no position map (sign/shift)")
+        return self.sign * x[self.src] + self.shift
 
     def velocity(self, v: np.ndarray) -> np.ndarray:
         """Velocity of every point given the fluid velocity v (N, 2)."""
@@ -66,6 +80,8 @@ def make_images(
     src = [np.arange(n)]
     A = [np.ones((n, 2))]
     B = [np.zeros((n, 2))]
+    SG = [np.ones((n, 2))]
+    SH = [np.zeros((n, 2))]
     lo = (bounds[0], bounds[2])
     hi = (bounds[1], bounds[3])
     for axis, (s_lo, s_hi) in enumerate((("left", "right"), ("bottom", "top"))):
@@ -73,6 +89,8 @@ def make_images(
         sa = np.concatenate(src)
         aa = np.concatenate(A)
         ba = np.concatenate(B)
+        ga = np.concatenate(SG)
+        ha = np.concatenate(SH)
         period = hi[axis] - lo[axis]
         for side_name, wall, sign in ((s_lo, lo[axis], -1), (s_hi, hi[axis], 1)):
             side = sides[side_name]
@@ -86,6 +104,10 @@ def make_images(
                 src.append(sa[sel])
                 A.append(aa[sel])
                 B.append(ba[sel])
+                hi_ = ha[sel].copy()
+                hi_[:, axis] -= sign * period
+                SG.append(ga[sel])
+                SH.append(hi_)
                 continue
             xi = xa[sel].copy()
             xi[:, axis] = 2.0 * wall - xi[:, axis]
@@ -112,8 +134,16 @@ def make_images(
             src.append(sa[sel])
             A.append(a_new * aa[sel])
             B.append(a_new * ba[sel] + b_new)
+            # position map: x' = 2 wall - (g x_src + s) on this axis
+            g_new = ga[sel].copy()
+            h_new = ha[sel].copy()
+            g_new[:, axis] = -g_new[:, axis]
+            h_new[:, axis] = 2.0 * wall - h_new[:, axis]
+            SG.append(g_new)
+            SH.append(h_new)
     return Images(x=np.concatenate(X), src=np.concatenate(src).astype(np.intp),
-                  a=np.concatenate(A), b=np.concatenate(B), n_fluid=n)
+                  a=np.concatenate(A), b=np.concatenate(B), n_fluid=n,
+                  sign=np.concatenate(SG), shift=np.concatenate(SH))
 
 
 @dataclass
@@ -180,3 +210,265 @@ def build_pairs(images: Images, kernel: Kernel, h: float) -> Pairs:
     grad_W = r_ij * F[:, None]
     return Pairs(i=i, j=j, r_ij=r_ij, r=r, W=kernel.W(r, h), grad_W=grad_W, F=F, h=h,
                  images=images, kernel=kernel)
+
+
+# --------------------------------------------------------------------------- pair list
+class PairView:
+    """Directed pairs (i, j) over one block of a :class:`PairList`, with the attribute
+    names of :class:`Pairs` (what a Laplacian plugin's ``pair_coefficients`` reads).
+
+    ``reverse`` views the fluid-fluid block from the other end (i = b, j = a):
+    r, W and F are symmetric; r_ij and grad_W change sign.
+    """
+
+    def __init__(self, plist: PairList, reverse: bool = False) -> None:
+        self._pl = plist
+        self._reverse = reverse
+        k = plist.n_ff if reverse else plist.n_pairs
+        self.i = plist.b[:k] if reverse else plist.a
+        self.j = plist.a[:k] if reverse else plist.b
+        self.r = plist.r[:k]
+        self.W = plist.W[:k]
+        self.F = plist.F[:k]
+        self.h = plist.h
+        self.kernel = plist.kernel
+        self.images = plist.images
+
+    @property
+    def n_fluid(self) -> int:
+        return self._pl.n_fluid
+
+    @property
+    def src(self) -> np.ndarray:
+        return self._pl.images.src
+
+    @property
+    def r_ij(self) -> np.ndarray:
+        k = len(self.i)
+        s = -1.0 if self._reverse else 1.0
+        return s * np.column_stack([self._pl.dx[:k], self._pl.dy[:k]])
+
+    @property
+    def grad_W(self) -> np.ndarray:
+        return self.r_ij * self.F[:, None]
+
+
+class PairList:
+    """Verlet list of undirected neighbour pairs with a skin, and the fixed sparsity
+    pattern of every pair sum built from it.
+
+    A pair (a, b) has a fluid particle a and a point b that is a fluid particle (a < b,
+    the first ``n_ff`` pairs: fluid-fluid, both ends receive) or an image (only a
+    receives). Candidates are searched within ``r_c + skin`` (images too, out to
+    r_c + skin from the sides) and reused while every particle stays within skin/2 of its
+    position at the search: a pair closer than r_c now was closer than r_c + skin then.
+    Each :meth:`update` recomputes the geometry of the candidates at the new positions
+    and masks the pairs beyond r_c (W = F = 0 there), so the sums are those of the pairs
+    within r_c exactly (adding zeros is exact). ``skin = 0`` searches at every update.
+
+    Per-step arrays over the candidates: dx, dy (r_ab = x_a - x_b), r2, r, W, F
+    (= W'(r)/r), gx, gy (grad_a W_ab), ``inside`` (r < r_c).
+    """
+
+    def __init__(self, bounds: tuple[float, float, float, float], sides: dict[str, Side],
+                 kernel: Kernel, h: float, skin: float = 0.0,
+                 ghost_velocity: str = "wall") -> None:
+        if skin < 0:
+            raise ValueError(f"skin must be >= 0, got {skin}")
+        self.bounds = bounds
+        self.sides = sides
+        self.kernel = kernel
+        self.h = float(h)
+        self.r_c = float(kernel.radius(h))
+        self.skin = float(skin)
+        self.ghost_velocity = ghost_velocity
+        self.n_builds = 0
+        self.x_build: np.ndarray | None = None
+
+    # ------------------------------------------------------------- search
+    @property
+    def n_pairs(self) -> int:
+        return len(self.a)
+
+    @property
+    def n_fluid(self) -> int:
+        return self.images.n_fluid
+
+    def needs_rebuild(self, x: np.ndarray) -> bool:
+        """Whether some particle moved skin/2 or more since the last search."""
+        if self.x_build is None or len(x) != len(self.x_build):
+            return True
+        if self.skin == 0.0:
+            return True
+        d = x - self.x_build
+        return bool(4.0 * np.max(np.einsum("ij,ij->i", d, d), initial=0.0) >= self.skin**2)
+
+    def rebuild(self, x: np.ndarray) -> None:
+        """Search the candidate pairs at x and build the fixed patterns."""
+        x = np.asarray(x, dtype=float)
+        n = len(x)
+        r_s = self.r_c + self.skin
+        self.images = images = make_images(x, self.bounds, self.sides, r_s,
+                                           self.ghost_velocity)
+        ab = cKDTree(images.x).query_pairs(r_s, output_type="ndarray")
+        lo = np.minimum(ab[:, 0], ab[:, 1])
+        hi = np.maximum(ab[:, 0], ab[:, 1])
+        del ab
+        ff = hi < n
+        fi = (lo < n) & ~ff
+        a = np.concatenate([lo[ff], lo[fi]]).astype(np.int32)
+        b = np.concatenate([hi[ff], hi[fi]]).astype(np.int32)
+        self.n_ff = n_ff = int(np.count_nonzero(ff))
+        del lo, hi, ff, fi
+        # fluid-fluid pairs ordered by a (memory locality of the gathers)
+        order = np.argsort(a[:n_ff], kind="stable")
+        a[:n_ff] = a[:n_ff][order]
+        b[:n_ff] = b[:n_ff][order]
+        del order
+        self.a, self.b = a, b
+        self.src_b = images.src[b].astype(np.int32)
+        P = len(a)
+        ones = np.ones(P)
+        # incidence matrices: (S_a q)_i = sum over pairs with a = i, (S_b q)_i likewise
+        self.S_a = sp.csr_matrix((ones, (a, np.arange(P))), shape=(n, P))
+        self.S_b = sp.csr_matrix((ones[:n_ff], (b[:n_ff], np.arange(n_ff))), shape=(n, n_ff))
+        self._build_pattern(n)
+        self.sign = images.sign[n:]
+        self.shift = images.shift[n:]
+        self.x_build = x.copy()
+        self.n_builds += 1
+
+    def _build_pattern(self, n: int) -> None:
+        """CSR pattern of an (n, n) matrix with an entry per pair end and the diagonal:
+        (a, src b) for every pair whose b is not a's own image, (b, a) for the fluid-fluid
+        pairs. ``slot_a`` / ``slot_b`` give each pair's data index (n_nz = none)."""
+        a, b, src_b, n_ff = self.a, self.b, self.src_b, self.n_ff
+        diag = np.arange(n, dtype=np.int32)
+        # the unique entries: fluid-fluid both ways and the diagonal
+        rows = np.concatenate([a[:n_ff], b[:n_ff], diag])
+        cols = np.concatenate([b[:n_ff], a[:n_ff], diag])
+        # image entries (a, src b): already present for mirror images; periodic copies
+        # may add new ones (looked up below, added when missing)
+        img = np.arange(n_ff, len(a))
+        img = img[src_b[img] != a[img]]
+        keys_img = a[img].astype(np.int64) * n + src_b[img]
+        extra = np.empty(0, dtype=np.int64)
+        for _ in range(2):
+            r_all = np.concatenate([rows, (extra // n).astype(np.int32)])
+            c_all = np.concatenate([cols, (extra % n).astype(np.int32)])
+            ids = np.arange(len(r_all), dtype=np.int64)
+            M = sp.coo_matrix((ids, (r_all, c_all)), shape=(n, n)).tocsr()
+            M.sort_indices()
+            row_of = np.repeat(np.arange(n, dtype=np.int64), np.diff(M.indptr))
+            keys = row_of * n + M.indices
+            del row_of
+            pos = np.minimum(np.searchsorted(keys, keys_img), len(keys) - 1)
+            found = keys[pos] == keys_img
+            if found.all():
+                break
+            extra = np.concatenate([extra, np.unique(keys_img[~found])])
+        slot_of = np.empty(len(M.data), dtype=np.int64)
+        slot_of[M.data] = np.arange(len(M.data))
+        nnz = M.nnz
+        self.n_nz = nnz
+        self.indptr = M.indptr.astype(np.int32)
+        self.indices = M.indices.astype(np.int32)
+        slot_a = np.full(len(a), nnz, dtype=np.int64)
+        slot_a[:n_ff] = slot_of[:n_ff]
+        slot_a[img] = pos
+        self.slot_a = slot_a
+        self.slot_b = slot_of[n_ff:2 * n_ff]
+        self.slot_diag = slot_of[2 * n_ff:2 * n_ff + n]
+
+    # ------------------------------------------------------------- geometry
+    def update(self, x: np.ndarray) -> bool:
+        """Geometry of the candidate pairs at positions x (searching again when the
+        particles moved too far); returns whether it searched."""
+        rebuilt = self.needs_rebuild(x)
+        if rebuilt:
+            self.rebuild(x)
+        n = len(x)
+        xs = np.ascontiguousarray(x[:, 0])
+        ys = np.ascontiguousarray(x[:, 1])
+        if self.images.n_images:
+            src = self.images.src[n:]
+            xs = np.concatenate([xs, self.sign[:, 0] * xs[src] + self.shift[:, 0]])
+            ys = np.concatenate([ys, self.sign[:, 1] * ys[src] + self.shift[:, 1]])
+        self.x_all = (xs, ys)
+        a, b = self.a, self.b
+        self.dx = dx = np.take(xs, a) - np.take(xs, b)
+        self.dy = dy = np.take(ys, a) - np.take(ys, b)
+        self.r2 = r2 = dx * dx + dy * dy
+        self.inside = inside = r2 < self.r_c**2
+        self.r = r = np.sqrt(r2)
+        dW = self.kernel.dW_dr(r, self.h)
+        F = np.divide(dW, r, out=np.zeros_like(r), where=r > 0)
+        F *= inside
+        self.F = F
+        W = self.kernel.W(r, self.h)
+        W *= inside
+        self.W = W
+        self.gx = dx * F
+        self.gy = dy * F
+        return rebuilt
+
+    def counts(self) -> tuple[int, int]:
+        """(directed pairs within r_c, images) as :class:`Pairs` would count them."""
+        n_in_ff = int(np.count_nonzero(self.inside[:self.n_ff]))
+        n_in_fi = int(np.count_nonzero(self.inside[self.n_ff:]))
+        return 2 * n_in_ff + n_in_fi, self.images.n_images
+
+    # ------------------------------------------------------------- sums over pairs
+    def sum_sym(self, q: np.ndarray) -> np.ndarray:
+        """Per fluid particle: sum of q over the pairs it is an end of (both ends get +q)."""
+        return self.S_a @ q + self.S_b @ q[:self.n_ff]
+
+    def sum_anti(self, q: np.ndarray) -> np.ndarray:
+        """Per fluid particle: a gets +q, b gets -q."""
+        return self.S_a @ q - self.S_b @ q[:self.n_ff]
+
+    def scatter(self, q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
+        """Per fluid particle: a gets q_a, b gets q_b (length n_ff)."""
+        return self.S_a @ q_a + self.S_b @ q_b[:self.n_ff]
+
+    def at_b(self, q: np.ndarray) -> np.ndarray:
+        """A per-particle scalar at the b end (images carry their source's value)."""
+        return np.take(q, self.src_b)
+
+    def at_a(self, q: np.ndarray) -> np.ndarray:
+        return np.take(q, self.a)
+
+    # ------------------------------------------------------------- views
+    def views(self) -> tuple[PairView, PairView]:
+        """Forward (a -> b, every pair) and reverse (b -> a, fluid-fluid) pair views."""
+        return PairView(self), PairView(self, reverse=True)
+
+    def matrix(self, data: np.ndarray) -> sp.csr_matrix:
+        """The (n, n) CSR matrix of the pattern with these data (no copy)."""
+        n = self.n_fluid
+        return sp.csr_matrix((data, self.indices, self.indptr), shape=(n, n), copy=False)
+
+    def directed(self) -> Pairs:
+        """The directed :class:`Pairs` within r_c (fluid-fluid both ways, fluid-image
+        once), sorted by i, the form :func:`build_pairs` returns."""
+        n_ff = self.n_ff
+        ff = np.flatnonzero(self.inside[:n_ff])
+        fi = n_ff + np.flatnonzero(self.inside[n_ff:])
+        a, b = self.a, self.b
+        i = np.concatenate([a[ff], b[ff], a[fi]]).astype(np.intp)
+        j = np.concatenate([b[ff], a[ff], b[fi]]).astype(np.intp)
+        sel = np.concatenate([ff, ff, fi])
+        sgn = np.concatenate([np.ones(len(ff)), -np.ones(len(ff)), np.ones(len(fi))])
+        order = np.argsort(i, kind="stable")
+        i, j, sel, sgn = i[order], j[order], sel[order], sgn[order]
+        r_ij = np.column_stack([self.dx[sel] * sgn, self.dy[sel] * sgn])
+        F = self.F[sel]
+        return Pairs(i=i, j=j, r_ij=r_ij, r=self.r[sel], W=self.W[sel],
+                     grad_W=r_ij * F[:, None], F=F, h=self.h, images=self._images_at(),
+                     kernel=self.kernel)
+
+    def _images_at(self) -> Images:
+        """The images with their positions at the last update."""
+        im = self.images
+        return Images(x=np.column_stack(self.x_all), src=im.src, a=im.a, b=im.b,
+                      n_fluid=im.n_fluid, sign=im.sign, shift=im.shift)

@@ -7,8 +7,9 @@ V_j = m_j / rho_j. Arrays indexed by ``pairs.j`` cover fluid particles and image
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
-from .neighbours import Pairs
+from .neighbours import PairList, Pairs
 
 DIVERGENCE_WEIGHTS = ("volume", "mass")
 
@@ -59,3 +60,132 @@ def summation_density(pairs: Pairs, m_all: np.ndarray, W0: float) -> np.ndarray:
 def rms(q: np.ndarray) -> float:
     """Root mean square."""
     return float(np.sqrt(np.mean(np.square(q)))) if q.size else 0.0
+
+
+# --------------------------------------------------------------------------- pair lists
+# The same operators over the undirected pairs of a :class:`PairList`: each pair is
+# evaluated once and its contributions go to both ends through the incidence matrices
+# (S_a, S_b); images contribute to a only. Per-point fields are given as components
+# (x, y) of every point, fluid then images.
+
+
+def velocity_components(plist: PairList, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity (x, y) of every point (fluid then images) for the fluid velocity v."""
+    v_all = plist.images.velocity(v)
+    return np.ascontiguousarray(v_all[:, 0]), np.ascontiguousarray(v_all[:, 1])
+
+
+def _difference(plist: PairList, q: np.ndarray) -> np.ndarray:
+    """q_b - q_a over the pairs for a per-point array q (fluid then images)."""
+    return np.take(q, plist.b) - np.take(q, plist.a)
+
+
+def divergence_pairs(plist: PairList, v_xy: tuple[np.ndarray, np.ndarray],
+                     w: np.ndarray, uniform: bool = False) -> np.ndarray:
+    """Difference divergence (div v)_i = sum_j w_j (v_j - v_i) . grad_W (1/time).
+
+    ``v_xy``: velocity components of every point; ``w`` the weight per fluid particle
+    (m/rho or m); ``uniform``: w is the same for every particle.
+    """
+    d = _difference(plist, v_xy[0]) * plist.gx
+    d += _difference(plist, v_xy[1]) * plist.gy
+    if uniform:
+        return w[0] * plist.sum_sym(d)
+    n_ff = plist.n_ff
+    return plist.scatter(plist.at_b(w) * d, np.take(w, plist.a[:n_ff]) * d[:n_ff])
+
+
+def gradient_pairs(plist: PairList, q: np.ndarray, V: np.ndarray,
+                   uniform: bool = False) -> np.ndarray:
+    """Difference gradient (grad q)_i = sum_j V_j (q_j - q_i) grad_W, shape (N, 2);
+    q and V per fluid particle (images carry their source's value)."""
+    dq = plist.at_b(q) - plist.at_a(q)
+    n_ff = plist.n_ff
+    out = np.empty((plist.n_fluid, 2))
+    if uniform:
+        for c, g in enumerate((plist.gx, plist.gy)):
+            out[:, c] = V[0] * plist.sum_sym(dq * g)
+        return out
+    Vb = plist.at_b(V) * dq
+    Va = np.take(V, plist.a[:n_ff]) * dq[:n_ff]
+    for c, g in enumerate((plist.gx, plist.gy)):
+        out[:, c] = plist.scatter(Vb * g, Va * g[:n_ff])
+    return out
+
+
+def gradient_symmetric_pairs(plist: PairList, p: np.ndarray, m: np.ndarray,
+                             rho: np.ndarray) -> np.ndarray:
+    """(1/rho grad p)_i = sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) grad_W, shape (N, 2)."""
+    s = p / rho**2
+    c = plist.at_a(s) + plist.at_b(s)
+    n_ff = plist.n_ff
+    cb = plist.at_b(m) * c
+    ca = -np.take(m, plist.a[:n_ff]) * c[:n_ff]
+    out = np.empty((plist.n_fluid, 2))
+    for k, g in enumerate((plist.gx, plist.gy)):
+        out[:, k] = plist.scatter(cb * g, ca * g[:n_ff])
+    return out
+
+
+def morris_viscosity_pairs(plist: PairList, v_xy: tuple[np.ndarray, np.ndarray],
+                           m: np.ndarray, rho: np.ndarray, mu: np.ndarray, eta2: float,
+                           uniform: bool = False) -> np.ndarray:
+    """Morris et al. (1997) viscous acceleration (length/time^2), shape (N, 2):
+    sum_j m_j (mu_i + mu_j) (r_ij . grad_W) v_ij / (rho_i rho_j (|r_ij|^2 + eta^2));
+    m, rho, mu per fluid particle."""
+    r2 = plist.r2
+    f = plist.F * r2 / (r2 + eta2)  # (r_ij . grad_W) / (|r_ij|^2 + eta^2)
+    out = np.empty((plist.n_fluid, 2))
+    if uniform:
+        f *= 2.0 * mu[0] * m[0] / rho[0] ** 2
+        for c, vc in enumerate(v_xy):
+            out[:, c] = plist.sum_anti(-_difference(plist, vc) * f)
+        return out
+    n_ff = plist.n_ff
+    f *= (plist.at_a(mu) + plist.at_b(mu)) / (plist.at_a(rho) * plist.at_b(rho))
+    fb = plist.at_b(m) * f
+    fa = -np.take(m, plist.a[:n_ff]) * f[:n_ff]
+    for c, vc in enumerate(v_xy):
+        v_ab = -_difference(plist, vc)
+        out[:, c] = plist.scatter(fb * v_ab, fa * v_ab[:n_ff])
+    return out
+
+
+def summation_density_pairs(plist: PairList, m: np.ndarray, W0: float,
+                            uniform: bool = False) -> np.ndarray:
+    """rho_i = m_i W(0) + sum_j m_j W_ij (mass/length^2), images included."""
+    if uniform:
+        return m * W0 + m[0] * plist.sum_sym(plist.W)
+    n_ff = plist.n_ff
+    return m * W0 + plist.scatter(plist.at_b(m) * plist.W,
+                                  np.take(m, plist.a[:n_ff]) * plist.W[:n_ff])
+
+
+def assemble_ppe(plist: PairList, laplacian, m: np.ndarray, rho: np.ndarray,
+                 symmetric_pairs: bool = False) -> tuple[sp.csr_matrix, np.ndarray]:
+    """K = -diag(w) L, the symmetric positive semi-definite PPE matrix, filled into the
+    pair list's fixed CSR pattern; returns (K, w) with w the Laplacian's row weights.
+
+    ``laplacian.pair_coefficients`` is evaluated on the forward view of the pairs and,
+    unless ``symmetric_pairs`` (a_ij = a_ji: a symmetric Laplacian with uniform m and
+    rho), on the reverse view of the fluid-fluid pairs. Images are folded onto their
+    sources; a particle's own image drops out (p_i - p_i = 0). The diagonal is minus
+    the sum of the row, so constants are in the null space to rounding.
+    """
+    n_ff, nnz = plist.n_ff, plist.n_nz
+    m_all = plist.images.scalar(m)
+    rho_all = plist.images.scalar(rho)
+    fwd, rev = plist.views()
+    c_f = np.asarray(laplacian.pair_coefficients(fwd, m_all, rho_all), dtype=float)
+    c_f = c_f * plist.inside
+    if symmetric_pairs:
+        c_r = c_f[:n_ff]
+    else:
+        c_r = np.asarray(laplacian.pair_coefficients(rev, m_all, rho_all), dtype=float)
+        c_r = c_r * plist.inside[:n_ff]
+    w = np.asarray(laplacian.row_weights(m, rho), dtype=float)
+    data = np.bincount(plist.slot_a, weights=-np.take(w, plist.a) * c_f, minlength=nnz + 1)
+    data[plist.slot_b] -= np.take(w, plist.b[:n_ff]) * c_r  # one entry per slot
+    data = data[:nnz]
+    data[plist.slot_diag] = -np.add.reduceat(data, plist.indptr[:-1])
+    return plist.matrix(data), w

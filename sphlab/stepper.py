@@ -23,7 +23,7 @@ import numpy as np
 
 from . import operators as op
 from .interfaces import Kernel, Laplacian, SceneSetup, Solver
-from .neighbours import Images, Pairs, build_pairs, make_images
+from .neighbours import Images, PairList, Pairs, build_pairs, make_images
 
 #: BLAS threads inside a step. Every BLAS call of the step is level 1 on vectors of N
 #: (the dot products of CG, the projection onto the null space): threads only add
@@ -65,6 +65,11 @@ class Numerics:
     two_phase: str = "auto"  # auto: uniform-property fast path when possible | always
     shifting: str = "none"  # none | xu | fickian
     shifting_coefficient: float = 0.0  # 0 = method default
+    #: ``fused``: one Verlet pair list (undirected pairs, reused while particles move less
+    #: than skin/2), fused sums and a fixed PPE pattern; ``reference``: the straightforward
+    #: directed pairs searched every step (the same results to round-off)
+    pair_path: str = "fused"
+    neighbour_skin: float = 0.3  # Verlet skin in units of h (fused path); 0 = every step
 
 
 @dataclass
@@ -126,7 +131,26 @@ class ISPHStepper:
         self.W0 = float(kernel.W(np.zeros(1), self.h)[0])
         self.r_c = kernel.radius(self.h)
         self.ones = np.ones(setup.n)
-        self.last_pairs: Pairs | None = None
+        if self.num.pair_path not in ("fused", "reference"):
+            raise ValueError(f"pair_path {self.num.pair_path!r}; accepted: fused, reference")
+        self.plist = PairList(setup.bounds, setup.sides, kernel, self.h,
+                              skin=self.num.neighbour_skin * self.h,
+                              ghost_velocity=self.num.ghost_velocity)
+        self._last_pairs: Pairs | None = None
+        self._last_from_plist = False
+
+    @property
+    def last_pairs(self) -> Pairs | None:
+        """The directed pairs of the last step (geometry of its operators)."""
+        if self._last_from_plist:
+            self._last_pairs = self.plist.directed()
+            self._last_from_plist = False
+        return self._last_pairs
+
+    @last_pairs.setter
+    def last_pairs(self, pairs: Pairs | None) -> None:
+        self._last_pairs = pairs
+        self._last_from_plist = False
 
     # ------------------------------------------------------------------ pieces
     def images(self, x: np.ndarray) -> Images:
@@ -213,9 +237,97 @@ class ISPHStepper:
     def step(self, state: State) -> StepReport:
         """Advance ``state`` in place by dt; returns what the step measured."""
         with blas_threads(BLAS_THREADS):
-            return self._step(state)
+            if self.num.pair_path == "reference":
+                return self._step_reference(state)
+            return self._step_fused(state)
 
-    def _step(self, state: State) -> StepReport:
+    def _solve(self, K, f, state: State, rep: StepReport) -> np.ndarray:
+        """Step 5: the pure-Neumann PPE, warm-started from the previous pressure."""
+        x0 = state.p if state.p is not None and len(state.p) == len(f) else None
+        p, info = self.solver.solve(K, f, x0=x0, nullspace=self.ones)
+        rep.setup_seconds, rep.solver_seconds = info.setup_seconds, info.solve_seconds
+        rep.solver_iterations, rep.solver_residual = info.iterations, info.residual
+        rep.solver_converged, rep.solver_info = info.converged, info.info
+        return p
+
+    def _step_fused(self, state: State) -> StepReport:
+        """Algorithm 1 on the Verlet pair list: each undirected pair is evaluated once
+        per step, its contributions summed to both ends by sparse incidence products,
+        and the PPE filled into the pair list's fixed CSR pattern."""
+        t_start = time.perf_counter()
+        rep = StepReport()
+        dt = self.dt
+        x_n, v_n = state.x, state.v
+        pl = self.plist
+        uni = self.uniform
+
+        # 1. predict positions
+        x_star = x_n + dt * v_n
+        t0 = time.perf_counter()
+        rep.extra["neighbour_search"] = pl.update(
+            x_star if self.num.geometry == "predicted" else x_n)
+        rep.neighbour_seconds = time.perf_counter() - t0
+        rep.n_pairs, rep.n_images = pl.counts()
+
+        t0 = time.perf_counter()
+        # 2. intermediate velocity: viscosity (+ body force when the scene has one)
+        if np.any(self.mu):
+            eta2 = self.num.viscosity_eta * self.h**2
+            a = op.morris_viscosity_pairs(pl, op.velocity_components(pl, v_n), self.m,
+                                          self.rho, self.mu, eta2, uniform=uni)
+            v_star = v_n + dt * a
+        else:
+            v_star = v_n.copy()
+        if self.gravity is not None:
+            v_star += dt * self.gravity
+        # 3. Dirichlet wall condition (ghosts carry the wall velocity; optional layer)
+        v_star = self.boundary_layer(x_star, v_star)
+        # 4. pressure Poisson equation  L p = div(v*) / dt
+        w_div = self.V if self.num.divergence_weight == "volume" else self.m
+        div_star = op.divergence_pairs(pl, op.velocity_components(pl, v_star), w_div,
+                                       uniform=uni)
+        K, w = op.assemble_ppe(pl, self.laplacian, self.m, self.rho,
+                               symmetric_pairs=uni and self.laplacian.symmetric)
+        f = -w * div_star / dt
+        rep.operator_seconds = time.perf_counter() - t0
+
+        # 5. solve (pure Neumann: the constant is the null space)
+        p = self._solve(K, f, state, rep)
+
+        t0 = time.perf_counter()
+        # 6. projection
+        if self.num.pressure_gradient == "symmetric":
+            acc_p = op.gradient_symmetric_pairs(pl, p, self.m, self.rho)
+        else:
+            acc_p = op.gradient_pairs(pl, p, self.V, uniform=uni) / self.rho[:, None]
+        v_new = v_star - dt * acc_p
+        # 7. trapezoidal move
+        x_new = x_n + 0.5 * dt * (v_n + v_new)
+        x_new, rep.n_reflected, rep.max_outside = self.reflect_into_box(x_new)
+
+        # diagnostics on the same pairs
+        rep.divergence_before = op.rms(div_star)
+        rep.divergence_after = op.rms(op.divergence_pairs(
+            pl, op.velocity_components(pl, v_new), w_div, uniform=uni))
+        rho_sum = op.summation_density_pairs(pl, self.m, self.W0, uniform=uni)
+        rep.density_error = float(np.max(np.abs(rho_sum / self.rho - 1.0)))
+        rep.operator_seconds += time.perf_counter() - t0
+
+        self._last_from_plist = True
+        if self.num.shifting != "none":
+            from .shifting import shift
+
+            x_new, v_new = shift(self, x_new, v_new, dt)
+
+        state.x, state.v, state.p = x_new, v_new, p
+        state.t += dt
+        state.step += 1
+        rep.step_seconds = time.perf_counter() - t_start
+        return rep
+
+    def _step_reference(self, state: State) -> StepReport:
+        """Algorithm 1 on directed pairs searched at every step (the straightforward
+        form the fused path is checked against)."""
         t_start = time.perf_counter()
         rep = StepReport()
         dt = self.dt
@@ -246,11 +358,7 @@ class ISPHStepper:
         rep.operator_seconds = time.perf_counter() - t0
 
         # 5. solve (pure Neumann: the constant is the null space)
-        x0 = state.p if state.p is not None and len(state.p) == len(f) else None
-        p, info = self.solver.solve(K, f, x0=x0, nullspace=self.ones)
-        rep.setup_seconds, rep.solver_seconds = info.setup_seconds, info.solve_seconds
-        rep.solver_iterations, rep.solver_residual = info.iterations, info.residual
-        rep.solver_converged, rep.solver_info = info.converged, info.info
+        p = self._solve(K, f, state, rep)
 
         t0 = time.perf_counter()
         # 6. projection
