@@ -1,0 +1,752 @@
+"""A generic box scene described entirely in YAML, and the reference (validation) cases.
+
+The scene is a rectangle ``[x0, x0 + Lx] x [y0, y0 + Ly]`` with a boundary condition per
+side, fluid regions with their own density and viscosity, a named initial velocity
+profile, a constant body force and a particle placement::
+
+    scene:
+      name: box
+      size: [1.0, 1.0]
+      sides: {left: periodic, right: periodic, bottom: no_slip,
+              top: {kind: moving, velocity: 1.0}}
+      density: 1.0                      # the default fluid (fills what no region covers)
+      regions:                          # later regions override earlier ones
+        - {shape: circle, centre: [0.5, 0.3], radius: 0.1, density: 1.0, phase: 1}
+      velocity: {profile: taylor_green, U: 1.0}
+      body_force: [0.0, 0.0]            # added to (0, -physics.gravity)
+      placement: lattice
+      reference: taylor_green           # exact solution / published data for metrics
+
+``reference`` selects the exact solution (:mod:`sphlab.exact`) or the published table
+that the run's error metrics (dataset attributes ``metric_<name>``) and per-step
+diagnostics are computed against; see docs/scenes.md and docs/reference_cases.md.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+import re
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from sphlab import exact
+from sphlab.interfaces import Scene, SceneSetup, Side
+from sphlab.neighbours import SIDES, make_images
+from sphlab.placement import PLACEMENTS, place
+
+SIDE_KINDS = ("no_slip", "moving", "free_slip", "periodic")
+SHAPES = ("rectangle", "circle", "sine")
+PROFILES = ("zero", "uniform", "rigid_rotation", "taylor_green", "shear_layer")
+REFERENCES = ("none", "taylor_green", "couette", "poiseuille", "cavity_re100",
+              "cavity_re1000", "hydrostatic")
+
+
+# --------------------------------------------------------------------------- YAML models
+class _Spec(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class SideSpec(_Spec):
+    """One side: ``kind`` and, for a moving wall, its tangential velocity (m/s)."""
+
+    kind: Literal["no_slip", "moving", "free_slip", "periodic"] = "no_slip"
+    velocity: float = Field(0.0, allow_inf_nan=False)
+
+
+class _Region(_Spec):
+    density: float | None = Field(None, gt=0.0, allow_inf_nan=False)
+    viscosity: float | None = Field(None, ge=0.0, allow_inf_nan=False)
+    phase: int | None = Field(None, ge=0, le=127)
+
+
+class RectangleRegion(_Region):
+    """x0 <= x <= x1 and y0 <= y <= y1 (``bounds: [x0, x1, y0, y1]``, m)."""
+
+    shape: Literal["rectangle"]
+    bounds: tuple[float, float, float, float]
+
+
+class CircleRegion(_Region):
+    """|x - centre| <= radius (m)."""
+
+    shape: Literal["circle"]
+    centre: tuple[float, float]
+    radius: float = Field(gt=0.0)
+
+
+class SineRegion(_Region):
+    """Above (``side: above``) or below the interface
+    y = mean + amplitude sin(2 pi (x - shift) / wavelength) (m); wavelength defaults to
+    the box width."""
+
+    shape: Literal["sine"]
+    side: Literal["above", "below"]
+    mean: float = 0.0
+    amplitude: float = 0.0
+    wavelength: float | None = Field(None, gt=0.0)
+    shift: float = 0.0
+
+
+class ZeroProfile(_Spec):
+    """Fluid at rest."""
+
+    profile: Literal["zero"]
+
+
+class UniformProfile(_Spec):
+    """v = (u, v) everywhere (m/s)."""
+
+    profile: Literal["uniform"]
+    u: float = 0.0
+    v: float = 0.0
+
+
+class RigidRotationProfile(_Spec):
+    """u = omega (y - cy), v = omega (cx - x): clockwise for omega > 0 (1/s), as in the
+    chapter's spin-down; centre defaults to the box centre."""
+
+    profile: Literal["rigid_rotation"]
+    omega: float = 0.25
+    centre: tuple[float, float] | None = None
+
+
+class TaylorGreenProfile(_Spec):
+    """u = -U cos(2 pi x / L) sin(2 pi y / L), v = U sin(2 pi x / L) cos(2 pi y / L)
+    (m/s); L (``wavelength``) defaults to the box width."""
+
+    profile: Literal["taylor_green"]
+    U: float = 1.0
+    wavelength: float | None = Field(None, gt=0.0)
+
+
+class ShearLayerProfile(_Spec):
+    """u = (U / 2) tanh((y - y0) / thickness), plus a seed
+    v = perturbation U sin(2 pi x / wavelength) exp(-((y - y0) / thickness)^2) (m/s);
+    y0 defaults to the box mid-height, the wavelength to the box width."""
+
+    profile: Literal["shear_layer"]
+    U: float = 1.0
+    y0: float | None = None
+    thickness: float = Field(0.05, gt=0.0)
+    perturbation: float = 0.0
+    wavelength: float | None = Field(None, gt=0.0)
+
+
+_REGION_MODELS = {"rectangle": RectangleRegion, "circle": CircleRegion, "sine": SineRegion}
+_PROFILE_MODELS = {"zero": ZeroProfile, "uniform": UniformProfile,
+                   "rigid_rotation": RigidRotationProfile,
+                   "taylor_green": TaylorGreenProfile, "shear_layer": ShearLayerProfile}
+
+
+def _fmt_loc(key: str, loc: tuple) -> str:
+    return key + "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in loc)
+
+
+def _validate(model: type[BaseModel], data: Any, key: str) -> Any:
+    """``model.model_validate(data)``, pydantic's errors turned into one ValueError whose
+    lines name the dotted key (``scene.sides.top.kind: 'slip' not one of ...``)."""
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        lines = []
+        for e in exc.errors():
+            k = _fmt_loc(key, e["loc"])
+            if e["type"] == "literal_error":
+                choices = re.findall(r"'([^']*)'", e["ctx"]["expected"])
+                lines.append(f"{k}: {e['input']!r} not one of {', '.join(choices)}")
+            elif e["type"] == "extra_forbidden":
+                lines.append(f"{k}: unknown key; accepted: {', '.join(model.model_fields)}")
+            elif e["type"] == "missing":
+                lines.append(f"{k}: required key missing")
+            elif e["type"] == "model_type":
+                lines.append(f"{k}: expected a mapping, got {e['input']!r}")
+            else:
+                lines.append(f"{k} = {e['input']!r}: {e['msg']}")
+        raise ValueError("; ".join(lines)) from None
+
+
+def _literal(value: Any) -> Any:
+    """Nested parameters come back from dataset attributes as their repr: parse them."""
+    if isinstance(value, str) and value[:1] in "[({":
+        try:
+            return ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            return value
+    return value
+
+
+def _pair(value: Any, key: str, positive: bool = False) -> tuple[float, float]:
+    value = _literal(value)
+    try:
+        a, b = (float(c) for c in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{key} = {value!r}: expected two numbers [a, b]") from None
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise ValueError(f"{key} = {value!r}: must be finite")
+    if positive and (a <= 0 or b <= 0):
+        raise ValueError(f"{key} = {value!r}: both must be > 0")
+    return a, b
+
+
+# --------------------------------------------------------------------------- the scene
+class Box(Scene):
+    """A rectangle with a boundary condition per side, fluid regions, an initial velocity
+    profile, a constant body force and a particle placement, all from YAML keys.
+
+    Parameters (the YAML keys beside ``name`` in ``scene:``):
+
+    - ``size`` [Lx, Ly] (m) and ``origin`` [x0, y0] (m) of the box;
+    - ``sides``: ``left/right/bottom/top`` -> ``no_slip`` | ``free_slip`` | ``periodic`` |
+      ``{kind: moving, velocity: U}`` (tangential wall velocity, m/s); missing sides are
+      no-slip walls; periodic sides come in pairs (left+right, bottom+top);
+    - ``density`` (kg/m^2) and ``viscosity`` (null: ``physics.viscosity``) of the default
+      fluid that fills what no region covers;
+    - ``regions``: list of ``{shape: rectangle | circle | sine, ..., density, viscosity,
+      phase}``, later ones overriding earlier ones (phase defaults to 1, 2, ...);
+    - ``velocity``: ``zero`` or ``{profile: uniform | rigid_rotation | taylor_green |
+      shear_layer, ...}``;
+    - ``body_force`` [fx, fy]: body acceleration (m/s^2) added to (0, -physics.gravity);
+    - ``placement``: ``lattice`` | ``poisson_disk``;
+    - ``reference``: the exact solution or published data that the run is compared with
+      (``none`` | ``taylor_green`` | ``couette`` | ``poiseuille`` | ``cavity_re100`` |
+      ``cavity_re1000`` | ``hydrostatic``).
+    """
+
+    description = ("generic box from YAML (sides, fluid regions, initial velocity, body "
+                   "force) and the reference validation cases")
+    defaults = {"particles.n": 2500, "time.dt": 0.001, "time.t_end": 1.0,
+                "time.output_every": 0.1, "physics.viscosity": 0.01, "physics.gravity": 0.0}
+    quick = {"particles.n": 900, "time.t_end": 0.2}
+    reference_variables = ("max_speed", "kinetic_energy")
+
+    def __init__(self, size: Any = (1.0, 1.0), origin: Any = (0.0, 0.0),
+                 sides: Any = None, density: float = 1.0, viscosity: float | None = None,
+                 regions: Any = (), velocity: Any = "zero", body_force: Any = (0.0, 0.0),
+                 placement: str = "lattice", reference: str = "none") -> None:
+        self.size = size
+        self.origin = origin
+        self.sides = sides
+        self.density = density
+        self.viscosity = viscosity
+        self.regions = regions
+        self.velocity = velocity
+        self.body_force = body_force
+        self.placement = placement
+        self.reference = reference
+        self._parse()
+
+    # ------------------------------------------------------------------ validation
+    def _parse(self) -> None:
+        self._size = _pair(self.size, "scene.size", positive=True)
+        self._origin = _pair(self.origin, "scene.origin")
+        self._body_force = np.array(_pair(self.body_force, "scene.body_force"))
+        x0, y0 = self._origin
+        self._bounds = (x0, x0 + self._size[0], y0, y0 + self._size[1])
+        if not (isinstance(self.density, (int, float)) and not isinstance(self.density, bool)
+                and math.isfinite(self.density) and self.density > 0):
+            raise ValueError(f"scene.density = {self.density!r}: must be a number > 0")
+        if self.viscosity is not None and not (
+                isinstance(self.viscosity, (int, float)) and math.isfinite(self.viscosity)
+                and self.viscosity >= 0):
+            raise ValueError(f"scene.viscosity = {self.viscosity!r}: must be a number >= 0 "
+                             "(or null for physics.viscosity)")
+        if self.placement not in PLACEMENTS:
+            raise ValueError(f"scene.placement: {self.placement!r} not one of "
+                             f"{', '.join(PLACEMENTS)}")
+        if self.reference not in REFERENCES:
+            raise ValueError(f"scene.reference: {self.reference!r} not one of "
+                             f"{', '.join(REFERENCES)}")
+        self._side_specs = self._parse_sides(_literal(self.sides))
+        self._region_specs = self._parse_regions(_literal(self.regions))
+        self._profile = self._parse_velocity(_literal(self.velocity))
+        self._check_reference()
+
+    @staticmethod
+    def _parse_sides(raw: Any) -> dict[str, SideSpec]:
+        raw = {} if raw is None else raw
+        if not isinstance(raw, dict):
+            raise ValueError(f"scene.sides = {raw!r}: expected a mapping of "
+                             f"{', '.join(SIDES)} to a kind ({', '.join(SIDE_KINDS)})")
+        for name in raw:
+            if name not in SIDES:
+                raise ValueError(f"scene.sides.{name}: unknown side; accepted: "
+                                 f"{', '.join(SIDES)}")
+        specs: dict[str, SideSpec] = {}
+        for name in SIDES:
+            val = raw.get(name, "no_slip")
+            if isinstance(val, str):
+                val = {"kind": val}
+            spec = _validate(SideSpec, val, f"scene.sides.{name}")
+            if spec.kind != "moving" and spec.velocity != 0.0:
+                raise ValueError(f"scene.sides.{name}.velocity = {spec.velocity!r}: only a "
+                                 f"moving wall has a velocity (kind: moving), this side is "
+                                 f"{spec.kind}")
+            specs[name] = spec
+        for a, b in (("left", "right"), ("bottom", "top")):
+            if (specs[a].kind == "periodic") != (specs[b].kind == "periodic"):
+                one, other = (a, b) if specs[a].kind == "periodic" else (b, a)
+                raise ValueError(f"scene.sides.{one}: periodic needs scene.sides.{other} "
+                                 f"periodic too (it is {specs[other].kind})")
+        return specs
+
+    @staticmethod
+    def _parse_regions(raw: Any) -> list[_Region]:
+        raw = [] if raw is None else raw
+        if not isinstance(raw, (list, tuple)):
+            raise ValueError(f"scene.regions = {raw!r}: expected a list of regions "
+                             f"({{shape: {' | '.join(SHAPES)}, ...}})")
+        out = []
+        for k, reg in enumerate(raw):
+            key = f"scene.regions[{k}]"
+            if not isinstance(reg, dict):
+                raise ValueError(f"{key} = {reg!r}: expected a mapping with a shape "
+                                 f"({', '.join(SHAPES)})")
+            shape = reg.get("shape")
+            if shape not in _REGION_MODELS:
+                raise ValueError(f"{key}.shape: {shape!r} not one of {', '.join(SHAPES)}")
+            out.append(_validate(_REGION_MODELS[shape], reg, key))
+        return out
+
+    @staticmethod
+    def _parse_velocity(raw: Any) -> _Spec:
+        if isinstance(raw, str):
+            raw = {"profile": raw}
+        if not isinstance(raw, dict):
+            raise ValueError(f"scene.velocity = {raw!r}: expected a profile name or "
+                             f"{{profile: {' | '.join(PROFILES)}, ...}}")
+        prof = raw.get("profile")
+        if prof not in _PROFILE_MODELS:
+            raise ValueError(f"scene.velocity.profile: {prof!r} not one of "
+                             f"{', '.join(PROFILES)}")
+        return _validate(_PROFILE_MODELS[prof], raw, "scene.velocity")
+
+    def _check_reference(self) -> None:
+        """A reference case must have the boundary conditions its solution assumes."""
+        ref = self.reference
+        kinds = {s: spec.kind for s, spec in self._side_specs.items()}
+        prof = self._profile.profile
+        problems = []
+        if ref == "taylor_green":
+            if set(kinds.values()) != {"periodic"}:
+                problems.append("all four sides periodic")
+            if prof != "taylor_green":
+                problems.append("velocity.profile taylor_green")
+        elif ref in ("couette", "poiseuille"):
+            if kinds["left"] != "periodic":
+                problems.append("left and right periodic")
+            if kinds["bottom"] not in ("no_slip", "moving") or kinds["top"] not in (
+                    "no_slip", "moving"):
+                problems.append("bottom and top no-slip or moving walls")
+            if ref == "couette" and "moving" not in (kinds["bottom"], kinds["top"]):
+                problems.append("a moving wall (bottom or top)")
+            if ref == "poiseuille":
+                if "moving" in (kinds["bottom"], kinds["top"]):
+                    problems.append("both walls at rest")
+                if self._body_force[0] == 0.0:
+                    problems.append("a body force along x (body_force: [g, 0])")
+            if prof != "zero":
+                problems.append("velocity zero (start from rest)")
+        elif ref.startswith("cavity"):
+            if kinds["top"] != "moving" or any(kinds[s] != "no_slip"
+                                               for s in ("left", "right", "bottom")):
+                problems.append("a moving top wall (the lid) and no-slip walls elsewhere")
+        elif ref == "hydrostatic":
+            if "periodic" in kinds.values() or "moving" in kinds.values():
+                problems.append("walls at rest on every side")
+            if prof != "zero":
+                problems.append("velocity zero")
+        if ref != "none" and self._region_specs:
+            problems.append("a single fluid (no regions)")
+        if problems:
+            raise ValueError(f"scene.reference: {ref!r} needs " + ", ".join(problems))
+
+    # ------------------------------------------------------------------ build
+    def core_sides(self) -> dict[str, Side]:
+        """The sides as the core's :class:`Side` (a moving wall is no-slip with a wall
+        velocity)."""
+        out = {}
+        for name, spec in self._side_specs.items():
+            kind = "no_slip" if spec.kind == "moving" else spec.kind
+            out[name] = Side(kind, spec.velocity)
+        return out
+
+    def region_mask(self, region: _Region, x: np.ndarray) -> np.ndarray:
+        """Which points x (N, 2) lie in a region."""
+        if isinstance(region, RectangleRegion):
+            a, b, c, d = region.bounds
+            return (x[:, 0] >= a) & (x[:, 0] <= b) & (x[:, 1] >= c) & (x[:, 1] <= d)
+        if isinstance(region, CircleRegion):
+            return np.hypot(x[:, 0] - region.centre[0], x[:, 1] - region.centre[1]) \
+                <= region.radius
+        lam = region.wavelength or self._size[0]
+        y_s = region.mean + region.amplitude * np.sin(2 * np.pi * (x[:, 0] - region.shift)
+                                                      / lam)
+        return x[:, 1] > y_s if region.side == "above" else x[:, 1] < y_s
+
+    def initial_velocity(self, x: np.ndarray) -> np.ndarray:
+        """The initial velocity profile at points x (N, 2) (m/s)."""
+        p = self._profile
+        x0, x1, y0, y1 = self._bounds
+        X, Y = x[:, 0], x[:, 1]
+        if isinstance(p, UniformProfile):
+            return np.tile([p.u, p.v], (len(x), 1)).astype(float)
+        if isinstance(p, RigidRotationProfile):
+            cx, cy = p.centre or (0.5 * (x0 + x1), 0.5 * (y0 + y1))
+            return p.omega * np.column_stack([Y - cy, cx - X])
+        if isinstance(p, TaylorGreenProfile):
+            u, v = exact.taylor_green_velocity(X, Y, 0.0, 0.0, p.U, p.wavelength or
+                                               self._size[0])
+            return np.column_stack([u, v])
+        if isinstance(p, ShearLayerProfile):
+            yc = 0.5 * (y0 + y1) if p.y0 is None else p.y0
+            s = (Y - yc) / p.thickness
+            lam = p.wavelength or self._size[0]
+            u = 0.5 * p.U * np.tanh(s)
+            v = p.perturbation * p.U * np.sin(2 * np.pi * X / lam) * np.exp(-s * s)
+            return np.column_stack([u, v])
+        return np.zeros((len(x), 2))
+
+    def body_acceleration(self, gravity: float) -> np.ndarray:
+        """Total body acceleration (m/s^2): ``body_force`` + (0, -physics.gravity)."""
+        return self._body_force + np.array([0.0, -float(gravity)])
+
+    def build(self, n: int, viscosity: float, gravity: float, seed: int = 0) -> SceneSetup:
+        bounds = self._bounds
+        x = place(self.placement, n, bounds, seed)
+        N = len(x)
+        area = self._size[0] * self._size[1]
+        mu0 = viscosity if self.viscosity is None else float(self.viscosity)
+        rho = np.full(N, float(self.density))
+        mu = np.full(N, float(mu0))
+        phase = np.zeros(N, dtype=np.int8)
+        for k, reg in enumerate(self._region_specs):
+            inside = self.region_mask(reg, x)
+            rho[inside] = self.density if reg.density is None else reg.density
+            mu[inside] = mu0 if reg.viscosity is None else reg.viscosity
+            phase[inside] = k + 1 if reg.phase is None else reg.phase
+        g = self.body_acceleration(gravity)
+        return SceneSetup(x=x, v=self.initial_velocity(x), m=rho * area / N, rho=rho, mu=mu,
+                          phase=phase, bounds=bounds, sides=self.core_sides(),
+                          gravity=g if np.any(g) else None, dx=float(np.sqrt(area / N)),
+                          extra={"reference": self.reference})
+
+    # ------------------------------------------------------------------ references
+    def _lengths(self) -> tuple[float, float, float, float, float, float]:
+        x0, x1, y0, y1 = self._bounds
+        return x0, x1, y0, y1, x1 - x0, y1 - y0
+
+    def channel_velocity(self, y: np.ndarray, t: float, nu: float, g_x: float
+                         ) -> np.ndarray:
+        """Exact u(y, t) of the start-up channel reference (couette or poiseuille), m/s."""
+        _, _, y0, _, _, H = self._lengths()
+        eta = np.asarray(y, dtype=float) - y0
+        if self.reference == "poiseuille":
+            return exact.poiseuille_startup(eta, t, g_x, H, nu)
+        U_b = self._side_specs["bottom"].velocity
+        U_t = self._side_specs["top"].velocity
+        # superposition: top wall started at U_t plus bottom wall started at U_b
+        return (exact.couette_startup(eta, t, U_t, H, nu)
+                + exact.couette_startup(H - eta, t, U_b, H, nu))
+
+    def channel_scale(self, nu: float, g_x: float) -> float:
+        """Velocity scale of the channel errors: the moving wall speed (Couette) or the
+        steady centreline speed g H^2 / (8 nu) (Poiseuille), m/s."""
+        H = self._lengths()[5]
+        if self.reference == "poiseuille":
+            return abs(g_x) * H**2 / (8.0 * nu)
+        return max(abs(self._side_specs["bottom"].velocity),
+                   abs(self._side_specs["top"].velocity))
+
+    def _tg(self) -> tuple[float, float]:
+        p = self._profile
+        return p.U, p.wavelength or self._size[0]
+
+    def diagnostics(self, state: Any, setup: SceneSetup) -> dict[str, float]:
+        ref = self.reference
+        if ref == "taylor_green":
+            nu = float(np.mean(setup.mu / setup.rho))
+            U, L = self._tg()
+            return {"l1_error": taylor_green_l1(state.x, state.v, state.t, nu, U, L)}
+        if ref in ("couette", "poiseuille"):
+            nu = float(np.mean(setup.mu / setup.rho))
+            g_x = 0.0 if setup.gravity is None else float(setup.gravity[0])
+            u_ex = self.channel_velocity(state.x[:, 1], state.t, nu, g_x)
+            scale = self.channel_scale(nu, g_x)
+            return {"u_rms_error": float(np.sqrt(np.mean((state.v[:, 0] - u_ex) ** 2))
+                                         / scale)}
+        if ref == "hydrostatic":
+            g = 0.0 if setup.gravity is None else -float(setup.gravity[1])
+            return {"pressure_rms_error": hydrostatic_errors(
+                state.x[:, 1], state.p, setup.rho, g, self._bounds[3],
+                self._size[1])[0]}
+        return {}
+
+    def diagnostic_attrs(self) -> dict[str, dict[str, str]]:
+        return {
+            "l1_error": {"units": "1", "long_name": "Taylor-Green relative L1 velocity "
+                         "error sum|v - v_exact| / sum|v_exact|"},
+            "u_rms_error": {"units": "1", "long_name": "RMS error of u against the series "
+                            "solution, relative to the channel velocity scale"},
+            "pressure_rms_error": {"units": "1", "long_name": "RMS error of p - mean(p) "
+                                   "against hydrostatics, relative to rho g H"},
+        }
+
+    def metrics(self, ds: Any) -> dict[str, float]:
+        ref = self.reference
+        if ref == "none" or ds.sizes.get("snapshot", 0) == 0:
+            return {}
+        nu = float(np.mean(ds["particle_mu"].values / ds["particle_rho"].values))
+        gravity = _config_gravity(ds)
+        g_vec = self.body_acceleration(gravity)
+        k = ds.sizes["snapshot"] - 1
+        t = float(ds["snapshot_time"].values[k])
+        x = np.column_stack([ds["x"].values[k], ds["y"].values[k]])
+        v = np.column_stack([ds["u"].values[k], ds["v"].values[k]])
+        if ref == "taylor_green":
+            U, L = self._tg()
+            return taylor_green_metrics(ds, x, v, t, nu, U, L)
+        if ref in ("couette", "poiseuille"):
+            return self._channel_metrics(ds, nu, float(g_vec[0]))
+        if ref == "hydrostatic":
+            H = self._size[1]
+            g = -float(g_vec[1])
+            rms, mx = hydrostatic_errors(x[:, 1], ds["p"].values[k],
+                                         ds["particle_rho"].values, g, self._bounds[3], H)
+            speed = ds["max_speed"].values
+            scale = math.sqrt(g * H) if g > 0 else 1.0
+            return {"pressure_rms_error": rms, "pressure_max_error": mx,
+                    "spurious_speed_max": float(np.max(speed)) / scale,
+                    "spurious_speed_final": float(speed[-1]) / scale}
+        return self._cavity_metrics(ds, nu)
+
+    def _channel_metrics(self, ds: Any, nu: float, g_x: float) -> dict[str, float]:
+        scale = self.channel_scale(nu, g_x)
+        out: dict[str, float] = {}
+        worst_rms = worst_max = 0.0
+        for k, t in enumerate(ds["snapshot_time"].values):
+            if t <= 0:
+                continue
+            y = ds["y"].values[k]
+            err = (ds["u"].values[k] - self.channel_velocity(y, float(t), nu, g_x)) / scale
+            rms, mx = float(np.sqrt(np.mean(err**2))), float(np.max(np.abs(err)))
+            out[f"u_rms_error_t{_tag(float(t))}"] = rms
+            worst_rms, worst_max = max(worst_rms, rms), max(worst_max, mx)
+        last = ds.sizes["snapshot"] - 1
+        out["u_rms_error_final"] = out.get(
+            f"u_rms_error_t{_tag(float(ds['snapshot_time'].values[last]))}", 0.0)
+        out["u_rms_error_max"] = worst_rms
+        out["u_max_error_max"] = worst_max
+        out["v_max_final"] = float(np.max(np.abs(ds["v"].values[last]))) / scale
+        return out
+
+    def cavity_profiles(self, ds: Any, k: int) -> dict[str, np.ndarray]:
+        """Snapshot k's centreline profiles at Ghia's stations (normalised coordinates
+        and lid-normalised velocities), by Shepard-normalised kernel interpolation with
+        the mirrored wall images (ghost velocity 2 v_wall - v)."""
+        x0, _, y0, _, L, _ = self._lengths()
+        U = self._side_specs["top"].velocity
+        ref = exact.ghia1982(1000 if self.reference == "cavity_re1000" else 100)
+        yq = ref["y"][(ref["y"] > 0) & (ref["y"] < 1)]
+        xq = ref["x"][(ref["x"] > 0) & (ref["x"] < 1)]
+        pts = np.concatenate([np.column_stack([np.full_like(yq, 0.5), yq]),
+                              np.column_stack([xq, np.full_like(xq, 0.5)])]) * L
+        pts += np.array([x0, y0])
+        vel = kernel_interpolate(ds, k, pts, self._bounds, self.core_sides())
+        n = len(yq)
+        return {"y": yq, "u": vel[:n, 0] / U, "x": xq, "v": vel[n:, 1] / U,
+                "u_ref": np.interp(yq, ref["y"], ref["u"]),
+                "v_ref": np.interp(xq, ref["x"], ref["v"])}
+
+    def _cavity_metrics(self, ds: Any, nu: float) -> dict[str, float]:
+        last = ds.sizes["snapshot"] - 1
+        prof = self.cavity_profiles(ds, last)
+        du = prof["u"] - prof["u_ref"]
+        dv = prof["v"] - prof["v_ref"]
+        out = {"u_rms_error": float(np.sqrt(np.mean(du**2))),
+               "u_max_error": float(np.max(np.abs(du))),
+               "v_rms_error": float(np.sqrt(np.mean(dv**2))),
+               "v_max_error": float(np.max(np.abs(dv))),
+               "reynolds": abs(self._side_specs["top"].velocity) * self._size[0] / nu}
+        if last > 0:
+            prev = self.cavity_profiles(ds, last - 1)
+            change = np.concatenate([prof["u"] - prev["u"], prof["v"] - prev["v"]])
+            dt = float(ds["snapshot_time"].values[last] - ds["snapshot_time"].values[last - 1])
+            out["profile_change_rate"] = float(np.sqrt(np.mean(change**2))) / dt
+        return out
+
+    # ------------------------------------------------------------------ figures
+    def figures(self, ds: Any, outdir: Any, stem: str = "run") -> list[Any]:
+        from sphlab.plotting import particle_maps
+
+        outdir = Path(outdir)
+        paths: list[Any] = []
+        st = ds["snapshot_time"].values
+        if st.size == 0:
+            return paths
+        times = list(np.linspace(st[0], st[-1], 4))
+        paths.append(particle_maps(ds, times, outdir / f"{stem}_speed_maps.png",
+                                   title=f"box ({self.reference}): speed |v|", ncols=4))
+        if int(np.max(ds["phase"].values)) > 0:
+            paths.append(particle_maps(ds, times, outdir / f"{stem}_phases.png",
+                                       field="phase", title="phases", ncols=4))
+        if self.reference != "none":
+            paths.append(self._reference_figure(ds, outdir / f"{stem}_reference.png"))
+        return [p for p in paths if p is not None]
+
+    def _reference_figure(self, ds: Any, path: Path) -> Path:
+        import matplotlib.pyplot as plt
+
+        ref = self.reference
+        nu = float(np.mean(ds["particle_mu"].values / ds["particle_rho"].values))
+        g_vec = self.body_acceleration(_config_gravity(ds))
+        last = ds.sizes["snapshot"] - 1
+        fig, axes = plt.subplots(1, 2, figsize=(9, 3.8), constrained_layout=True)
+        if ref == "taylor_green":
+            U, L = self._tg()
+            t = ds["time"].values
+            axes[0].semilogy(t, ds["max_speed"].values, label="SPH max |v|")
+            axes[0].semilogy(t, U * np.exp(-exact.taylor_green_decay_rate(nu, L) * t), "k--",
+                             label="exact")
+            axes[0].set_ylabel("max |v| (m/s)")
+            if "l1_error" in ds:
+                axes[1].plot(t, ds["l1_error"].values)
+            axes[1].set_ylabel("relative L1 velocity error")
+            for ax in axes:
+                ax.set_xlabel("t (s)")
+        elif ref in ("couette", "poiseuille"):
+            ax = axes[0]
+            scale = self.channel_scale(nu, float(g_vec[0]))
+            y_fine = np.linspace(self._bounds[2], self._bounds[3], 200)
+            for k, t in enumerate(ds["snapshot_time"].values):
+                line = ax.plot(self.channel_velocity(y_fine, float(t), nu, float(g_vec[0])),
+                               y_fine, lw=1)[0]
+                ax.plot(ds["u"].values[k][::3], ds["y"].values[k][::3], ".", ms=1.5,
+                        color=line.get_color())
+            ax.set_xlabel("u (m/s)")
+            ax.set_ylabel("y (m)")
+            ax.set_title("lines: series solution; dots: particles", fontsize=9)
+            if "u_rms_error" in ds:
+                axes[1].plot(ds["time"].values, ds["u_rms_error"].values)
+            axes[1].set_xlabel("t (s)")
+            axes[1].set_ylabel(f"RMS u error / {scale:.3g} m/s")
+        elif ref == "hydrostatic":
+            g = -float(g_vec[1])
+            y = ds["y"].values[last]
+            p = ds["p"].values[last]
+            p_ex = exact.hydrostatic_pressure(y, ds["particle_rho"].values, g, self._bounds[3])
+            axes[0].plot(p - p.mean(), y, ".", ms=1, label="SPH")
+            axes[0].plot(p_ex - p_ex.mean(), y, "k.", ms=0.5, label="rho g depth")
+            axes[0].set_xlabel("p - mean(p) (Pa)")
+            axes[0].set_ylabel("y (m)")
+            axes[1].semilogy(ds["time"].values, ds["max_speed"].values)
+            axes[1].set_xlabel("t (s)")
+            axes[1].set_ylabel("max spurious speed (m/s)")
+        else:
+            prof = self.cavity_profiles(ds, last)
+            g = exact.ghia1982(1000 if ref == "cavity_re1000" else 100)
+            axes[0].plot(prof["u"], prof["y"], "o-", ms=3, label="SPH")
+            axes[0].plot(g["u"], g["y"], "ks", ms=3, mfc="none", label="Ghia et al. 1982")
+            axes[0].set_xlabel("u / U at x = L/2")
+            axes[0].set_ylabel("y / L")
+            axes[1].plot(prof["x"], prof["v"], "o-", ms=3, label="SPH")
+            axes[1].plot(g["x"], g["v"], "ks", ms=3, mfc="none", label="Ghia et al. 1982")
+            axes[1].set_xlabel("x / L")
+            axes[1].set_ylabel("v / U at y = L/2")
+        for ax in axes:
+            ax.grid(alpha=0.3)
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=8)
+        fig.suptitle(f"reference case {ref}, t = {float(ds['snapshot_time'].values[last]):.3g}"
+                     f" s, N = {ds.sizes['particle']}", fontsize=10)
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return path
+
+
+# --------------------------------------------------------------------------- helpers
+def _tag(t: float) -> str:
+    """A time as an attribute-name-safe tag: 0.5 -> '0p5'."""
+    return f"{t:.6g}".replace(".", "p").replace("-", "m")
+
+
+def _config_gravity(ds: Any) -> float:
+    """physics.gravity from the resolved configuration stored in the dataset."""
+    try:
+        return float(yaml.safe_load(ds.attrs["config"])["physics"]["gravity"])
+    except (KeyError, TypeError, ValueError, yaml.YAMLError):
+        return 0.0
+
+
+def taylor_green_l1(x: np.ndarray, v: np.ndarray, t: float, nu: float, U: float = 1.0,
+                    L: float = 1.0) -> float:
+    """Relative L1 velocity error sum_i |v_i - v_exact(x_i, t)| / sum_i |v_exact(x_i, t)|
+    of a Taylor-Green state (dimensionless)."""
+    u_ex, v_ex = exact.taylor_green_velocity(x[:, 0], x[:, 1], t, nu, U, L)
+    num = np.sum(np.hypot(v[:, 0] - u_ex, v[:, 1] - v_ex))
+    return float(num / np.sum(np.hypot(u_ex, v_ex)))
+
+
+def taylor_green_metrics(ds: Any, x: np.ndarray, v: np.ndarray, t: float, nu: float,
+                         U: float, L: float) -> dict[str, float]:
+    """L1 error at the final snapshot; decay rate of max|v| fitted (least squares on
+    log max|v|) over the run against 8 pi^2 nu / L^2, and its relative error."""
+    k_exact = exact.taylor_green_decay_rate(nu, L)
+    tt = ds["time"].values
+    s = ds["max_speed"].values
+    ok = s > 0
+    out = {"l1_error": taylor_green_l1(x, v, t, nu, U, L), "decay_rate_exact": k_exact}
+    if ok.sum() >= 2 and np.ptp(tt[ok]) > 0:
+        k_fit = -float(np.polyfit(tt[ok], np.log(s[ok]), 1)[0])
+        out["decay_rate"] = k_fit
+        out["decay_rate_error"] = abs(k_fit - k_exact) / k_exact
+        out["umax_error"] = abs(float(s[-1]) / (float(s[0]) * math.exp(-k_exact * tt[-1]))
+                                - 1.0)
+    return out
+
+
+def hydrostatic_errors(y: np.ndarray, p: np.ndarray, rho: np.ndarray, g: float,
+                       y_top: float, H: float) -> tuple[float, float]:
+    """RMS and max of (p - mean p) - (p_h - mean p_h), p_h = rho g (y_top - y), relative
+    to rho g H (dimensionless); pressure in a closed tank is defined up to a constant."""
+    p_h = exact.hydrostatic_pressure(y, rho, g, y_top)
+    err = (p - np.mean(p)) - (p_h - np.mean(p_h))
+    scale = float(np.mean(rho)) * g * H
+    if scale <= 0:
+        scale = 1.0
+    return float(np.sqrt(np.mean(err**2)) / scale), float(np.max(np.abs(err)) / scale)
+
+
+def kernel_interpolate(ds: Any, k: int, points: np.ndarray,
+                       bounds: tuple[float, float, float, float], sides: dict[str, Side]
+                       ) -> np.ndarray:
+    """Velocity of snapshot k at ``points`` (M, 2) by the Shepard-normalised SPH
+    interpolation v(p) = sum_j V_j W(p - x_j) v_j / sum_j V_j W(p - x_j), with the run's
+    kernel and h; wall images carry 2 v_wall - v_j so that a linear profile is
+    reproduced up to the wall (m/s)."""
+    from scipy.spatial import cKDTree
+
+    from sphlab import registry
+
+    kernel = registry.create("kernels", str(ds.attrs.get("kernel", "cubic_spline")))
+    h = float(ds.attrs["h"])
+    x = np.column_stack([ds["x"].values[k], ds["y"].values[k]])
+    v = np.column_stack([ds["u"].values[k], ds["v"].values[k]])
+    V = ds["particle_m"].values / ds["particle_rho"].values
+    r_c = kernel.radius(h)
+    images = make_images(x, bounds, sides, r_c, ghost_velocity="mirror")
+    v_all = images.velocity(v)
+    V_all = images.scalar(V)
+    hits = cKDTree(images.x).query_ball_point(points, r_c)
+    row = np.repeat(np.arange(len(points)), [len(n) for n in hits])
+    col = np.concatenate([np.asarray(n, dtype=np.intp) for n in hits])
+    w = V_all[col] * kernel.W(np.linalg.norm(points[row] - images.x[col], axis=1), h)
+    den = np.bincount(row, weights=w, minlength=len(points))
+    num = np.stack([np.bincount(row, weights=w * v_all[col, c], minlength=len(points))
+                    for c in range(2)], axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return num / den[:, None]
