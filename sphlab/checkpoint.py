@@ -110,37 +110,92 @@ def _decode(value: Any) -> Any:
     return value
 
 
-def _pack(prefix: str, state: dict[str, Any], arrays: dict[str, np.ndarray]) -> dict:
-    """Split a state dict into JSON (returned) and arrays (added under ``prefix``)."""
-    js: dict[str, Any] = {}
-    for k, v in state.items():
-        enc = _encode(v)
-        if enc is None:
-            continue
-        kind, payload = enc
-        if kind == "array":
-            name = f"{prefix}{len(js)}"
-            arrays[name] = payload
-            js[k] = {"__array__": name}
-        else:
-            js[k] = payload
-    return js
+class _Packer:
+    """Splits object states into JSON and arrays. Arrays that *are* the state's x, v or p
+    (identity, as a warm-start history may hold them) are stored as aliases and restored
+    as the restored state's arrays, so identity checks in the owner's code still hold."""
+
+    def __init__(self, arrays: dict[str, np.ndarray], state: Any) -> None:
+        self.arrays = arrays
+        self.alias = {id(getattr(state, k)): f"state.{k}" for k in ("x", "v", "p")}
+
+    def array(self, a: np.ndarray, prefix: str) -> dict:
+        if id(a) in self.alias:
+            return {"__alias__": self.alias[id(a)]}
+        name = f"{prefix}_{len(self.arrays)}"
+        self.arrays[name] = a
+        return {"__array__": name}
+
+    def pack(self, prefix: str, state: dict[str, Any]) -> dict:
+        js: dict[str, Any] = {}
+        for k, v in state.items():
+            if isinstance(v, np.ndarray):
+                if v.dtype.kind in "biuf":
+                    js[k] = self.array(v, prefix)
+            elif (isinstance(v, (list, tuple)) and v
+                  and all(isinstance(a, np.ndarray) and a.dtype.kind in "biuf" for a in v)):
+                js[k] = {"__arrays__": [self.array(a, prefix) for a in v],
+                         "seq": "tuple" if isinstance(v, tuple) else "list"}
+            elif _replayable(v):
+                js[k] = {"__replay__": self.array(v.x_build, prefix),
+                         "attrs": self.pack(prefix, _scalars(v))}
+            else:
+                enc = _encode(v)
+                if enc is not None:
+                    js[k] = enc[1]
+        return js
 
 
-def _unpack(js: dict[str, Any], arrays: dict[str, np.ndarray]) -> dict[str, Any]:
-    out = {}
+def _replayable(v: Any) -> bool:
+    """An object rebuilt from positions (the stepper's Verlet pair list): ``rebuild(x)``
+    with ``x_build`` the positions of its last build."""
+    return (isinstance(getattr(v, "x_build", None), np.ndarray)
+            and callable(getattr(v, "rebuild", None)))
+
+
+def _scalars(obj: Any) -> dict[str, Any]:
+    return {k: v for k, v in vars(obj).items()
+            if v is None or isinstance(v, (bool, int, float, str, np.generic))}
+
+
+def _unpack(js: dict[str, Any], arrays: dict[str, np.ndarray], state: Any,
+            target: Any = None) -> dict[str, Any]:
+    """Inverse of :meth:`_Packer.pack`; replayable sub-objects are rebuilt in ``target``."""
+
+    def arr(ref: dict) -> np.ndarray:
+        if "__alias__" in ref:
+            return getattr(state, ref["__alias__"].split(".", 1)[1])
+        return arrays[ref["__array__"]].copy()
+
+    out: dict[str, Any] = {}
     for k, v in js.items():
-        if isinstance(v, dict) and "__array__" in v:
-            out[k] = arrays[v["__array__"]].copy()
+        if isinstance(v, dict) and ("__array__" in v or "__alias__" in v):
+            out[k] = arr(v)
+        elif isinstance(v, dict) and "__arrays__" in v:
+            items = [arr(r) for r in v["__arrays__"]]
+            out[k] = tuple(items) if v["seq"] == "tuple" else items
+        elif isinstance(v, dict) and "__replay__" in v:
+            sub = getattr(target, k, None)
+            if not callable(getattr(sub, "rebuild", None)):
+                raise CheckpointError(f"cannot rebuild {k!r}: the object has no rebuild()")
+            sub.rebuild(arr(v["__replay__"]))
+            for a, val in _unpack(v["attrs"], arrays, state).items():
+                setattr(sub, a, val)
         else:
             out[k] = _decode(v)
     return out
 
 
-def _object_state(obj: Any) -> dict[str, Any]:
+#: stepper attributes a checkpoint leaves alone: built from the configuration, or the
+#: geometry of the last step only (rebuilt by the next step)
+_STEPPER_SKIP = ("setup", "kernel", "laplacian", "solver", "num", "_last_pairs",
+                 "_last_from_plist", "m", "rho", "mu", "V", "ones", "gravity")
+
+
+def _object_state(obj: Any, skip: tuple[str, ...] = ()) -> dict[str, Any]:
     if callable(getattr(obj, "checkpoint_state", None)):
         return dict(obj.checkpoint_state())
-    return dict(vars(obj))
+    return {k: v for k, v in vars(obj).items() if k not in skip}
 
 
 def _restore_object(obj: Any, state: dict[str, Any]) -> None:
@@ -148,8 +203,6 @@ def _restore_object(obj: Any, state: dict[str, Any]) -> None:
         obj.restore_checkpoint_state(state)
         return
     for k, v in state.items():
-        if k in ("setup",):  # the wrapped method of the simulation's watcher
-            continue
         setattr(obj, k, v)
 
 
@@ -267,6 +320,7 @@ def save(sim: Any, path: str | Path) -> Path:
         arrays["solverA_data"], arrays["solverA_indices"] = A.data, A.indices
         arrays["solverA_indptr"] = A.indptr
         solver_matrix = list(A.shape)
+    packer = _Packer(arrays, s)
     rng_now = _pack_legacy_rng("rng_now", sim.global_rng_state(), arrays)
     rng_setup = (None if sim._solver_setup_rng is None else
                  _pack_legacy_rng("rng_setup", sim._solver_setup_rng, arrays))
@@ -281,11 +335,10 @@ def save(sim: Any, path: str | Path) -> Path:
         "last_dt": float(sim._last_dt), "wall_seconds": float(sim.wall_seconds),
         "resumed_at": [int(k) for k in sim.resumed_at],
         "stepper_dt": float(sim.stepper.dt),
-        "stepper": (_pack("stepper", sim.stepper.checkpoint_state(), arrays)
-                    if callable(getattr(sim.stepper, "checkpoint_state", None)) else None),
+        "stepper": packer.pack("stepper", _object_state(sim.stepper, _STEPPER_SKIP)),
         "solver_matrix": solver_matrix,
-        "solver": _pack("solver", _object_state(sim.solver), arrays),
-        "scene": _pack("scene", _object_state(sim.scene), arrays),
+        "solver": packer.pack("solver", _object_state(sim.solver, ("setup",))),
+        "scene": packer.pack("scene", _object_state(sim.scene)),
         "rng": None if sim.rng is None else _encode(sim.rng)[1],  # type: ignore[index]
     }
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
@@ -364,12 +417,12 @@ def restore(sim: Any, data: dict[str, Any]) -> None:
         sim._last_dt = float(meta["last_dt"])
         sim.wall_seconds = float(meta["wall_seconds"])
         sim.resumed_at = [*meta["resumed_at"], int(meta["step"])]
+        # the stepper: its Verlet list rebuilt where it was built, warm-start history back
+        _restore_object(sim.stepper, _unpack(meta["stepper"], arrays, s, sim.stepper))
         sim.stepper.dt = float(meta["stepper_dt"])
-        if meta.get("stepper") is not None:
-            sim.stepper.restore_checkpoint_state(_unpack(meta["stepper"], arrays))
         # the solver: fresh, set up with the checkpointed matrix, plain attributes back
         sim.replace_solver(make_solver(sim.cfg))
-        solver_state = _unpack(meta["solver"], arrays)
+        solver_state = _unpack(meta["solver"], arrays, s)
         _restore_object(sim.solver, solver_state)
         if meta["solver_matrix"] is not None:
             A = sp.csr_matrix((arrays["solverA_data"], arrays["solverA_indices"],
@@ -383,7 +436,7 @@ def restore(sim: Any, data: dict[str, Any]) -> None:
                 np.random.set_state(outer)
             _restore_object(sim.solver, solver_state)
         sim._np_rng_state = _unpack_legacy_rng(meta["global_rng"], arrays)
-        _restore_object(sim.scene, _unpack(meta["scene"], arrays))
+        _restore_object(sim.scene, _unpack(meta["scene"], arrays, s, sim.scene))
         if meta.get("rng") is not None:
             sim.rng = _decode(meta["rng"])
     except (KeyError, ValueError, TypeError, IndexError) as exc:

@@ -283,6 +283,10 @@ def resolve(raw: dict, overrides: dict[str, Any] | None = None, quick: bool = Fa
             set_dotted(data, k, v)
     for k, v in (overrides or {}).items():
         set_dotted(data, k, v)
+    for section in ("laplacian", "solver"):  # `solver: {rtol: ...}` tunes the default one
+        sec = data.get(section)
+        if isinstance(sec, dict) and "name" not in sec:
+            sec["name"] = RunConfig.model_fields[section].default.name
     try:
         cfg = RunConfig.model_validate(data)
     except ValidationError as exc:
@@ -295,10 +299,11 @@ def resolve(raw: dict, overrides: dict[str, Any] | None = None, quick: bool = Fa
         accepted = cls.param_defaults()
         for key in cfg.plugin_params(section):
             if key not in accepted:
+                shown = key if isinstance(key, str) else short_repr(key)
                 raise ConfigError(
-                    f"{section}.{key if isinstance(key, str) else short_repr(key)}: unknown key for {section} {name!r}; "
-                    "accepted: " + ", ".join(["name"] + (["h_ratio"] if section == "kernel"
-                                                         else []) + list(accepted)))
+                    f"{section}.{shown}: unknown key for {section} {name!r}; accepted: "
+                    + ", ".join(["name"] + (["h_ratio"] if section == "kernel" else [])
+                                + list(accepted)))
         params = _validate_plugin_params(section, cls, cfg.plugin_params(section))
         getattr(cfg, section).__pydantic_extra__.update(params)
         try:

@@ -249,7 +249,8 @@ class Simulation:
 
         @functools.wraps(orig)
         def setup(A, *args, **kwargs):
-            self._solver_setup_matrix = A
+            # a copy: the stepper may refill a matrix of a fixed pattern in place
+            self._solver_setup_matrix = A.copy() if hasattr(A, "copy") else A
             self._solver_setup_rng = np.random.get_state()
             return orig(A, *args, **kwargs)
 
@@ -583,10 +584,13 @@ class Simulation:
                         t_wall = time.perf_counter()
                         self.write_checkpoint()
                         last_ckpt = time.monotonic()
-        except KeyboardInterrupt:  # a second Ctrl-C, or outside the main thread
+        except KeyboardInterrupt as exc:  # a second Ctrl-C, outside the main thread, or
+            # a KeyboardInterrupt subclass (the benchmark runner's time limit)
             self._trim_records()
             hard_stop = True
-            self.status = RunStatus("interrupted", f"aborted by Ctrl-C during step "
+            how = ("Ctrl-C" if type(exc) is KeyboardInterrupt else
+                   f"{type(exc).__name__}{': ' + str(exc) if str(exc) else ''}")
+            self.status = RunStatus("interrupted", f"aborted by {how} during step "
                                     f"{self.state.step + 1}", self.state.step, [],
                                     float(self.state.t))
         except Exception as exc:  # a crash is recorded, never lost
