@@ -13,3 +13,5 @@ physics: {viscosity: 0.01, gravity: 1.0}
 kernel: {name: cubic_spline, h_ratio: 1.3}
 laplacian: {name: cleary_monaghan}
 solver: {name: pyamg_cg, rtol: 1.0e-8}
+# Without shifting the spurious velocities grow until the run diverges (t ~ 1.5 at 30^2).
+shifting: {method: fickian, coefficient: 10.0}

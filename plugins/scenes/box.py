@@ -37,7 +37,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from sphlab import exact
 from sphlab.interfaces import Scene, SceneSetup, Side
 from sphlab.neighbours import SIDES, make_images
-from sphlab.placement import PLACEMENTS, place
+from sphlab.placement import PLACEMENTS, place, relax
 
 SIDE_KINDS = ("no_slip", "moving", "free_slip", "periodic")
 SHAPES = ("rectangle", "circle", "sine")
@@ -172,6 +172,8 @@ def _validate(model: type[BaseModel], data: Any, key: str) -> Any:
 
 def _literal(value: Any) -> Any:
     """Nested parameters come back from dataset attributes as their repr: parse them."""
+    if value == "None":
+        return None
     if isinstance(value, str) and value[:1] in "[({":
         try:
             return ast.literal_eval(value)
@@ -211,7 +213,9 @@ class Box(Scene):
     - ``velocity``: ``zero`` or ``{profile: uniform | rigid_rotation | taylor_green |
       shear_layer, ...}``;
     - ``body_force`` [fx, fy]: body acceleration (m/s^2) added to (0, -physics.gravity);
-    - ``placement``: ``lattice`` | ``poisson_disk``;
+    - ``placement``: ``lattice`` | ``poisson_disk``; ``relax_steps``: frozen-field shifting
+      iterations that regularise the placement before t = 0 (:func:`sphlab.placement.relax`;
+      0 = none, the dedicated vortex scene uses 100 on Poisson-disk samples);
     - ``reference``: the exact solution or published data that the run is compared with
       (``none`` | ``taylor_green`` | ``couette`` | ``poiseuille`` | ``cavity_re100`` |
       ``cavity_re1000`` | ``hydrostatic``).
@@ -227,7 +231,8 @@ class Box(Scene):
     def __init__(self, size: Any = (1.0, 1.0), origin: Any = (0.0, 0.0),
                  sides: Any = None, density: float = 1.0, viscosity: float | None = None,
                  regions: Any = (), velocity: Any = "zero", body_force: Any = (0.0, 0.0),
-                 placement: str = "lattice", reference: str = "none") -> None:
+                 placement: str = "lattice", relax_steps: int = 0,
+                 reference: str = "none") -> None:
         self.size = size
         self.origin = origin
         self.sides = sides
@@ -237,6 +242,7 @@ class Box(Scene):
         self.velocity = velocity
         self.body_force = body_force
         self.placement = placement
+        self.relax_steps = relax_steps
         self.reference = reference
         self._parse()
 
@@ -250,11 +256,16 @@ class Box(Scene):
         if not (isinstance(self.density, (int, float)) and not isinstance(self.density, bool)
                 and math.isfinite(self.density) and self.density > 0):
             raise ValueError(f"scene.density = {self.density!r}: must be a number > 0")
+        self.viscosity = _literal(self.viscosity)
         if self.viscosity is not None and not (
                 isinstance(self.viscosity, (int, float)) and math.isfinite(self.viscosity)
                 and self.viscosity >= 0):
             raise ValueError(f"scene.viscosity = {self.viscosity!r}: must be a number >= 0 "
                              "(or null for physics.viscosity)")
+        if not (isinstance(self.relax_steps, int) and not isinstance(self.relax_steps, bool)
+                and 0 <= self.relax_steps <= 10_000):
+            raise ValueError(f"scene.relax_steps = {self.relax_steps!r}: must be an integer "
+                             "in [0, 10000]")
         if self.placement not in PLACEMENTS:
             raise ValueError(f"scene.placement: {self.placement!r} not one of "
                              f"{', '.join(PLACEMENTS)}")
@@ -418,6 +429,10 @@ class Box(Scene):
     def build(self, n: int, viscosity: float, gravity: float, seed: int = 0) -> SceneSetup:
         bounds = self._bounds
         x = place(self.placement, n, bounds, seed)
+        if self.relax_steps:
+            periodic = (self._side_specs["left"].kind == "periodic",
+                        self._side_specs["bottom"].kind == "periodic")
+            x = relax(x, bounds, self.relax_steps, periodic=periodic)
         N = len(x)
         area = self._size[0] * self._size[1]
         mu0 = viscosity if self.viscosity is None else float(self.viscosity)

@@ -1,0 +1,20 @@
+# The chapter's Rayleigh-Taylor case (7-5) as a generic box: heavy fluid (density 2,
+# phase 1) above the interface y = -0.15 sin(2 pi x), light fluid (density 1, phase 0)
+# below, in [-0.5, 0.5] x [-1, 1] with no-slip walls, g = 1. Consistent masses
+# m = rho * area / N (the chapter's printed masses are not expressible, docs/scenes.md).
+scene:
+  name: box
+  size: [1.0, 2.0]
+  origin: [-0.5, -1.0]
+  density: 1.0
+  regions:
+    - {shape: sine, side: above, mean: 0.0, amplitude: -0.15, wavelength: 1.0,
+       density: 2.0, phase: 1}
+  placement: poisson_disk
+particles: {n: 12400}
+time: {dt: 0.001, t_end: 6.0, output_every: 0.5}
+physics: {viscosity: 0.0118, gravity: 1.0}
+kernel: {name: cubic_spline, h_ratio: 1.3}
+laplacian: {name: cleary_monaghan}
+solver: {name: pyamg_cg, rtol: 1.0e-8}
+shifting: {method: fickian}
