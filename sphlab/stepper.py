@@ -20,6 +20,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
 
 from . import operators as op
 from .interfaces import Kernel, Laplacian, SceneSetup, Solver
@@ -242,9 +243,24 @@ class ISPHStepper:
             return self._step_fused(state)
 
     def _solve(self, K, f, state: State, rep: StepReport) -> np.ndarray:
-        """Step 5: the pure-Neumann PPE, warm-started from the previous pressure."""
+        """Step 5: the pure-Neumann PPE, warm-started from the previous pressure.
+
+        A particle without neighbours has an empty row and column in K, a second null
+        vector that makes the projected system inconsistent: it gets p = 0 (row
+        K_ii = max diag K, f_i = 0) and the null space is the constant on the others."""
+        null = self.ones
+        lone = np.flatnonzero(K.diagonal() == 0)
+        if lone.size:
+            lone = lone[np.asarray(abs(K[lone]).sum(axis=1)).ravel() == 0]
+        if lone.size:
+            d = float(K.diagonal().max()) or 1.0
+            K = (K + sp.csr_matrix((np.full(lone.size, d), (lone, lone)), shape=K.shape)).tocsr()
+            f = f.copy()
+            f[lone] = 0.0
+            null = self.ones.copy()
+            null[lone] = 0.0
         x0 = state.p if state.p is not None and len(state.p) == len(f) else None
-        p, info = self.solver.solve(K, f, x0=x0, nullspace=self.ones)
+        p, info = self.solver.solve(K, f, x0=x0, nullspace=null if null.any() else None)
         rep.setup_seconds, rep.solver_seconds = info.setup_seconds, info.solve_seconds
         rep.solver_iterations, rep.solver_residual = info.iterations, info.residual
         rep.solver_converged, rep.solver_info = info.converged, info.info
