@@ -13,5 +13,9 @@ physics: {viscosity: 0.01, gravity: 1.0}
 kernel: {name: cubic_spline, h_ratio: 1.3}
 laplacian: {name: cleary_monaghan}
 solver: {name: pyamg_cg, rtol: 1.0e-8}
-# Without shifting the spurious velocities grow until the run diverges (t ~ 1.5 at 30^2).
+# Measured at 20^2-30^2 (docs/reference_cases.md): without shifting the spurious velocities
+# grow until the run diverges (t ~ 1.5, either ghost velocity); with the chapter's ghost
+# velocity (= wall velocity) they keep growing even with shifting; mirrored ghosts
+# (2 v_wall - v) with shifting settle to a steady spurious current.
+numerics: {ghost_velocity: mirror}
 shifting: {method: fickian, coefficient: 10.0}
