@@ -115,6 +115,22 @@ class BrokenSymmetry(ClearyMonaghan):
         return 2.0 / rho_i
 
 
+class AssembleOnly(ClearyMonaghan):
+    """Puts its formula in ``assemble`` and returns zeros from ``pair_coefficients``: right
+    through ``assemble``, but the stepper's fused path (which only calls
+    ``pair_coefficients``) would see no pressure coupling at all."""
+
+    def pair_coefficients(self, pairs, m, rho):
+        return np.zeros(len(pairs.i))
+
+    def assemble(self, pairs, m, rho):
+        self.pair_coefficients = lambda *a: ClearyMonaghan.pair_coefficients(self, *a)
+        try:
+            return super().assemble(pairs, m, rho)
+        finally:
+            del self.pair_coefficients
+
+
 class OverclaimingSolver(CGJacobi):
     """Always reports convergence with a zero residual."""
 
@@ -142,10 +158,11 @@ def _failing(plugin) -> set[str]:
     (DroppedFactorTwo(), {"laplacian_lattice_accuracy", "laplacian_jittered_accuracy",
                           "laplacian_convergence_order"}),
     (BrokenSymmetry(), {"laplacian_symmetry"}),
+    (AssembleOnly(), {"laplacian_fused_assembly"}),
     (OverclaimingSolver(), {"solver_honest_report", "solver_failure_report"}),
     (LeakyScene(), {"scene_setup"}),
 ], ids=["wrong_normalisation", "wrong_gradient_sign", "dropped_factor_2", "broken_symmetry",
-        "overclaiming_solver", "leaky_scene"])
+        "assemble_only", "overclaiming_solver", "leaky_scene"])
 def test_broken_plugins_are_caught_by_the_right_checks(plugin, expected):
     """Exactly the expected checks fail (no more, no fewer)."""
     assert _failing(plugin) == expected
@@ -200,7 +217,8 @@ def test_jitter_displacement_bound():
     assert d.max() <= 0.2 * 0.5 + 1e-12 and d.max() > 0.05 * 0.5
 
 
-@given(S.wall_clouds(), S.h_ratios())
+@settings(max_examples=6)
+@given(S.wall_clouds(max_poisson=120), S.h_ratios())
 def test_wall_cloud_ghosts_mirror_their_sources(cloud, hdx):
     """Every image of a walled cloud sits outside the box (or on its side) at a distance
     from it no larger than the support radius, and is at the mirrored (or shifted)

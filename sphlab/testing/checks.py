@@ -492,6 +492,45 @@ def _laplacian_symmetry(lap: Laplacian, case) -> list[Item]:
     return [Item("|<u, W L v> - <W L u, v>| / norms", dev, ROUNDING_BOUND)]
 
 
+def _laplacian_fused_assembly(lap: Laplacian, case) -> list[Item]:
+    """The stepper's fused assembly (``sphlab.operators.assemble_ppe`` on a Verlet
+    :class:`~sphlab.neighbours.PairList`, which calls ``pair_coefficients`` on pair views
+    and never ``assemble``) gives the same K = -diag(w) L as ``assemble`` on directed
+    pairs: with two phases, and with the symmetric-pair shortcut the stepper takes for a
+    ``symmetric`` Laplacian at uniform density."""
+    from ..neighbours import PairList
+    from ..operators import assemble_ppe
+
+    cloud = case["cloud"]
+    h = case["h/dx"] * cloud.dx
+    kernel = _reference_kernel()
+    if cloud.bounds is None:  # open cloud: walls far away, no images
+        lo, hi = cloud.x.min(axis=0) - 10 * h, cloud.x.max(axis=0) + 10 * h
+        bounds = (lo[0], hi[0], lo[1], hi[1])
+        sides = {s: S.Side("no_slip") for s in SIDES}
+    else:
+        bounds, sides = cloud.bounds, cloud.sides
+    ref_cloud = S.Cloud(x=cloud.x, dx=cloud.dx, kind=cloud.kind, boundary="walls",
+                        bounds=bounds, sides=sides, jitter=cloud.jitter, seed=cloud.seed)
+    items = []
+    variants = [("two phases", *_two_phase(cloud, case["rho0"], case["ratio"], case["angle"]),
+                 False)]
+    rho_u = np.full(cloud.n, case["rho0"])
+    variants.append(("uniform", rho_u * cloud.dx**2, rho_u, bool(lap.symmetric)))
+    for label, m, rho, sym in variants:
+        _, system = _assemble(lap, ref_cloud, h, m, rho)
+        K_ref = (-(system.L.multiply(system.row_weights[:, None]))).tocsr()
+        plist = PairList(bounds, sides, kernel, h, skin=0.3 * h)
+        plist.update(cloud.x)
+        K, w = assemble_ppe(plist, lap, m, rho, symmetric_pairs=sym)
+        scale = float(abs(K_ref).max()) or 1.0
+        dev = float(abs(K - K_ref).max()) / scale
+        wdev = float(np.max(np.abs(w - system.row_weights) / system.row_weights))
+        items.append(Item(f"{label}: max |K_fused - K| / max |K| (and row weights)",
+                          max(dev, wdev), ROUNDING_BOUND * 100))
+    return items
+
+
 def _open_patch(hdx: float, dx: float, jitter: float, seed: int, extra: int,
                 origin: tuple[float, float]) -> tuple[S.Cloud, float]:
     R = _reference_kernel().support * hdx
@@ -653,6 +692,9 @@ LAPLACIAN_CHECKS: tuple[Check, ...] = (
     Check("laplacian_symmetry", "laplacians", _laplacian_symmetry, _structure_cases,
           examples=(_default_structure_case(),), budget=0.5,
           applies=lambda cls: bool(cls.symmetric), doc=_laplacian_symmetry.__doc__),
+    Check("laplacian_fused_assembly", "laplacians", _laplacian_fused_assembly,
+          _structure_cases, examples=(_default_structure_case(),), budget=0.3,
+          doc=_laplacian_fused_assembly.__doc__),
     Check("laplacian_lattice_accuracy", "laplacians", _laplacian_lattice_accuracy,
           _accuracy_cases, examples=(_default_accuracy_case,), budget=0.5,
           doc=_laplacian_lattice_accuracy.__doc__),
