@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+import hashlib
+import os
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
 import numpy as np
+import scipy
 from scipy.stats import qmc
 
 PLACEMENTS = ("lattice", "poisson_disk")
@@ -99,3 +106,99 @@ def relax(x: np.ndarray, bounds: tuple[float, float, float, float], iterations: 
                 eps = 1e-6 * dx
                 x[:, axis] = np.clip(x[:, axis], lo[axis] + eps, hi[axis] - eps)
     return x
+
+
+# --------------------------------------------------------------------------- regions, cache
+def cache_dir() -> Path | None:
+    """Directory of the placement cache: ``$SPHLAB_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/sphlab``, else ``~/.cache/sphlab``; ``SPHLAB_CACHE_DIR=none`` (or
+    empty) turns caching off."""
+    env = os.environ.get("SPHLAB_CACHE_DIR")
+    if env is not None:
+        return None if env.strip().lower() in ("", "none", "off", "0") else Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "sphlab"
+
+
+def poisson_fill(r: float, bounds: tuple[float, float, float, float], seed: int = 0,
+                 attempt: int = 0, cache: bool = True) -> np.ndarray:
+    """All points of a ``scipy.stats.qmc.PoissonDisk`` fill of the rectangle with disk
+    radius r (length), kept at least r/2 from the sides. Deterministic in (r, bounds,
+    seed, attempt); cached as .npy under :func:`cache_dir` because filling is slow
+    (~20 s for 12,000 points)."""
+    x0, x1, y0, y1 = (float(b) for b in bounds)
+    Lx, Ly = x1 - x0, y1 - y0
+    key = repr(("poisson_fill/1", round(float(r), 15), (x0, x1, y0, y1), int(seed),
+                int(attempt), ".".join(scipy.__version__.split(".")[:2])))
+    folder = cache_dir() if cache else None
+    path = None
+    if folder is not None:
+        path = folder / "placement" / (hashlib.sha1(key.encode()).hexdigest() + ".npy")
+        if path.is_file():
+            try:
+                return np.load(path)
+            except (OSError, ValueError):
+                pass  # unreadable cache entry: recompute and overwrite
+    rng = np.random.default_rng([int(seed), int(attempt)])
+    L = max(Lx, Ly)
+    engine = qmc.PoissonDisk(d=2, radius=r / L, l_bounds=[0, 0], u_bounds=[Lx / L, Ly / L],
+                             rng=rng)
+    pts = engine.fill_space() * L
+    pts = pts[(pts[:, 0] > r / 2) & (pts[:, 0] < Lx - r / 2)
+              & (pts[:, 1] > r / 2) & (pts[:, 1] < Ly - r / 2)] + np.array([x0, y0])
+    if path is not None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(suffix=".npy", dir=path.parent)
+            with os.fdopen(fd, "wb") as fh:
+                np.save(fh, pts)
+            os.replace(tmp, path)
+        except OSError:
+            pass  # a read-only cache is no error
+    return pts
+
+
+def poisson_disk_regions(counts: Sequence[int], bounds: tuple[float, float, float, float],
+                         label: Callable[[np.ndarray], np.ndarray], seed: int = 0,
+                         cache: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Exactly ``counts[k]`` Poisson-disk points in region k of the rectangle, where
+    ``label(x)`` gives each point's region (0 .. len(counts)-1, or -1 for none).
+
+    One fill of the whole rectangle (radius sized for about 1% more than sum(counts)
+    points, so the spacing is the same in every region) is split by ``label``; the excess
+    of each region is removed at random. Returns (x, labels), region by region. The counts
+    should be proportional to the region areas (the same particle spacing everywhere)."""
+    counts = [int(c) for c in counts]
+    if not counts or min(counts) < 1:
+        raise ValueError(f"counts must be positive integers, got {counts}")
+    x0, x1, y0, y1 = bounds
+    total = sum(counts)
+    r = np.sqrt(_FILL_DENSITY * (x1 - x0) * (y1 - y0) / (1.01 * total))
+    rng = np.random.default_rng(seed)
+    for attempt in range(8):
+        pts = poisson_fill(r, bounds, seed, attempt, cache)
+        lab = np.asarray(label(pts))
+        have = np.array([np.count_nonzero(lab == k) for k in range(len(counts))])
+        if np.all(have >= counts):
+            xs, ls = [], []
+            for k, c in enumerate(counts):
+                idx = np.flatnonzero(lab == k)
+                keep = np.sort(rng.choice(len(idx), c, replace=False))
+                xs.append(pts[idx[keep]])
+                ls.append(np.full(c, k, dtype=np.int8))
+            return np.concatenate(xs), np.concatenate(ls)
+        r *= np.sqrt(np.min(have / (1.02 * np.asarray(counts))))
+    raise RuntimeError(f"Poisson-disk sampling could not place {counts} particles")
+
+
+def lattice_regions(counts_hint: int, bounds: tuple[float, float, float, float],
+                    label: Callable[[np.ndarray], np.ndarray]
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """A cell-centred lattice of about ``counts_hint`` points split by ``label`` (points
+    labelled -1 are dropped). Returns (x, labels) sorted by label."""
+    pts = lattice(counts_hint, bounds)
+    lab = np.asarray(label(pts)).astype(np.int8)
+    keep = lab >= 0
+    pts, lab = pts[keep], lab[keep]
+    order = np.argsort(lab, kind="stable")
+    return pts[order], lab[order]

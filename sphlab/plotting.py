@@ -193,3 +193,79 @@ def run_figures(ds: xr.Dataset, outdir: str | Path, stem: str = "run") -> list[P
 
         warnings.warn(f"scene figures failed: {exc!r}", RuntimeWarning, stacklevel=2)
     return [p for p in paths if p is not None]
+
+
+def time_series_panels(ds: xr.Dataset, names: Sequence[str], path: Path, title: str = "",
+                       ncols: int = 2) -> Path | None:
+    """One panel per time-series variable (e.g. a scene's diagnostics), labelled with its
+    ``long_name`` and ``units``."""
+    names = [n for n in names if n in ds]
+    if not names:
+        return None
+    ncols = min(ncols, len(names))
+    nrows = int(np.ceil(len(names) / ncols))
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 2.8 * nrows),
+                             squeeze=False, constrained_layout=True)
+    t = ds["time"].values
+    for a, name in enumerate(names):
+        ax = axes.flat[a]
+        ax.plot(t, ds[name].values, lw=1.0)
+        attrs = ds[name].attrs
+        ax.set_title(attrs.get("long_name", name), fontsize=8)
+        ax.set_ylabel(f"{name} ({attrs.get('units', '')})", fontsize=7)
+        ax.set_xlabel("t (s)", fontsize=7)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    for a in range(len(names), nrows * ncols):
+        axes.flat[a].axis("off")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def phase_panels(ds: xr.Dataset, times: Sequence[float], path: Path,
+                 region: tuple[float, float, float, float] | None = None,
+                 phases: Sequence[int] | None = None, title: str = "", ncols: int = 4,
+                 panel_width: float = 3.2, markersize: float = 0.9) -> Path | None:
+    """Particles coloured by phase (0 blue, 1 red) at the snapshots nearest ``times``, with
+    markers sized to the particle spacing so the fluids read as areas (Figs. 7.8-7.16).
+    ``region`` crops the view, ``phases`` draws only those phases; ``ncols=1`` stacks wide
+    panels for long domains such as a tank."""
+    idx = nearest_snapshots(ds, times)
+    if not idx:
+        return None
+    x0, x1, y0, y1 = region or _bounds(ds)
+    aspect = (y1 - y0) / (x1 - x0)
+    ncols = max(1, min(ncols, len(idx)))
+    nrows = int(np.ceil(len(idx) / ncols))
+    panel_h = max(0.5, panel_width * aspect)
+    fig, axes = plt.subplots(nrows, ncols, squeeze=False, constrained_layout=True,
+                             figsize=(panel_width * ncols + 0.3, (panel_h + 0.35) * nrows + 0.4))
+    bx0, bx1, by0, by1 = _bounds(ds)
+    n_all = max(1, int(ds.sizes.get("particle", 1)))
+    # particle spacing in points: the box area per particle, scaled to the panel width
+    spacing_pt = (0.95 * panel_width * 72 * np.sqrt((bx1 - bx0) * (by1 - by0) / n_all)
+                  / (x1 - x0))
+    size = float(np.clip((markersize * spacing_pt) ** 2, 0.02, 30.0))
+    for a, k in enumerate(idx):
+        ax = axes.flat[a]
+        x, y, ph = ds["x"].values[k], ds["y"].values[k], ds["phase"].values[k]
+        sel = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+        if phases is not None:
+            sel &= np.isin(ph, list(phases))
+        ax.scatter(x[sel], y[sel], c=ph[sel], s=size, cmap="coolwarm", vmin=0, vmax=1,
+                   linewidths=0)
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+        ax.set_aspect("equal")
+        ax.set_title(f"t = {float(ds['snapshot_time'].values[k]):.2f} s", fontsize=8)
+        ax.tick_params(labelsize=6)
+    for a in range(len(idx), nrows * ncols):
+        axes.flat[a].axis("off")
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path

@@ -1,0 +1,18 @@
+# Kelvin-Helmholtz instability in a tilted tank (Thorpe's experiment), chapter 7
+# (Figs. 7.14-7.16): light fluid (density 1, blue, phase 0) over heavy (density 2, red,
+# phase 1), flat interface, 20,000 particles per fluid, tank tilted 30 degrees (gravity
+# rotated in the tank's frame), g = 1. The chapter does not give the tank: 30 x 3 is long
+# enough that the fronts from the end walls reach the middle only at about t = 14 s, and
+# tall enough for the viscous shear layer (about 1.4 thick by t = 14 s); docs/two_phase.md.
+# Boundary layer, shifting and the density check: as in rayleigh_taylor.yaml.
+scene: {name: kelvin_helmholtz, length: 30.0, height: 3.0, tilt: 30.0, density_ratio: 2.0,
+        placement: lattice, middle: 0.2}
+particles: {n: 40000}
+time: {dt: 0.001, t_end: 14.0, output_every: 0.5}
+physics: {viscosity: 0.0118, gravity: 1.0, viscosity_kind: dynamic}
+kernel: {name: cubic_spline, h_ratio: 1.3}
+laplacian: {name: cleary_monaghan}
+solver: {name: pyamg_cg, rtol: 1.0e-8}
+numerics: {boundary_layer: 2.0}
+shifting: {method: fickian}
+checks: {density_error_max: 1.5}

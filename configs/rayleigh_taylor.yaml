@@ -1,0 +1,21 @@
+# Rayleigh-Taylor instability, chapter 7 (Figs. 7.8, 7.9): heavy fluid (density 2, red,
+# phase 1) above light (density 1, blue, phase 0) in [-0.5, 0.5] x [-1, 1], no-slip walls,
+# interface y = -0.15 sin(2 pi x), 6,200 Poisson-disk particles per fluid, g = 1.
+# Masses m = rho * area / N (scene.masses: chapter gives the chapter's printed masses, which
+# imply a density 2.39 times the stated one; see docs/two_phase.md).
+# Numerics the two-phase scenes need (docs/two_phase.md): the chapter's Dirichlet boundary
+# layer (without it the heavy fluid falls away from the top wall and the run diverges) and
+# Fickian shifting (without it particles cluster and the run diverges).
+# The density check is relaxed: the summation density of a light particle next to heavy
+# ones reads up to density_ratio - 1 too high without any compression (docs/two_phase.md).
+scene: {name: rayleigh_taylor, mode: 2, amplitude: 0.15, density_ratio: 2.0,
+        masses: consistent, placement: poisson_disk}
+particles: {n: 12400}
+time: {dt: 0.001, t_end: 6.0, output_every: 0.5}
+physics: {viscosity: 0.0118, gravity: 1.0, viscosity_kind: dynamic}
+kernel: {name: cubic_spline, h_ratio: 1.3}
+laplacian: {name: cleary_monaghan}
+solver: {name: pyamg_cg, rtol: 1.0e-8}
+numerics: {boundary_layer: 2.0}
+shifting: {method: fickian}
+checks: {density_error_max: 1.5}

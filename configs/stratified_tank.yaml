@@ -1,0 +1,16 @@
+# A stably stratified tank at rest: light fluid (density 1, phase 0) over heavy (density 2,
+# phase 1), flat interface, gravity on, no tilt. The exact solution is rest with a
+# hydrostatic pressure, so every velocity is spurious: rms_speed, max_speed and the
+# interface displacement measure the two-phase scheme's error (docs/two_phase.md).
+# Boundary layer, shifting and the density check: as in rayleigh_taylor.yaml.
+scene: {name: stratified_tank, length: 2.0, height: 1.0, density_ratio: 2.0,
+        placement: lattice}
+particles: {n: 5000}
+time: {dt: 0.001, t_end: 5.0, output_every: 0.5}
+physics: {viscosity: 0.0118, gravity: 1.0, viscosity_kind: dynamic}
+kernel: {name: cubic_spline, h_ratio: 1.3}
+laplacian: {name: cleary_monaghan}
+solver: {name: pyamg_cg, rtol: 1.0e-8}
+numerics: {boundary_layer: 2.0}
+shifting: {method: fickian}
+checks: {density_error_max: 1.5}
