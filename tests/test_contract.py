@@ -25,25 +25,39 @@ from sphlab.testing import (
 from sphlab.testing import strategies as S
 from sphlab.testing.checks import convergence_study, observed_order
 
-# pyamg_sa (stand-alone smoothed-aggregation V-cycles) on the singular Neumann systems: the
-# coarsest level is 1x1 and holds the constant mode, K 1 = 0 up to rounding, so its
-# pseudo-inverse is either 0 or ~1e16 depending on rounding; when it is the latter the
-# cycles blow up (seen: residual 1e125 after 500 cycles, ~3 runs in 8 on the same system).
-# Reported honestly (info != 0, converged False) but the residual is not reached: a solver
-# bug for plugins/solvers.py, not a suite bug. Non-strict: it passes when the rounding is
-# kind.
+# Known failures of built-in plugins found by the suite (bugs for plugins/solvers.py, not
+# suite bugs); id -> (reason, strict).
 KNOWN_FAILURES = {
-    "pyamg_sa-solver_neumann_residual": "pyamg_sa stand-alone V-cycles diverge at random on "
-                                        "singular Neumann systems (1x1 singular coarse level)",
-    "pyamg_sa-solver_matches_direct": "same as pyamg_sa-solver_neumann_residual",
+    # The coarsest level is 1x1 and holds the constant mode, which K annihilates to
+    # rounding, so its pseudo-inverse is 0 or ~1e16 depending on rounding; then the
+    # stand-alone cycles blow up (residual 1e125 after 500 cycles; seen in ~3 runs of 8 on
+    # the same system). Reported honestly (info != 0, converged False). Not strict: it
+    # passes when the rounding is kind.
+    "pyamg_sa-solver_neumann_residual": (
+        "pyamg_sa stand-alone V-cycles diverge at random on singular Neumann systems "
+        "(1x1 singular coarsest level)", False),
+    "pyamg_sa-solver_matches_direct": ("as pyamg_sa-solver_neumann_residual", False),
+    # scipy's bicgstab returns after a converged half step without calling the callback,
+    # so the last iteration is not counted: 59 reported on the jittered system, but
+    # maxiter = 59 stops at 1.1e-8 > rtol and maxiter = 60 converges.
+    "bicgstab_jacobi-solver_honest_report": (
+        "bicgstab under-reports iterations by one (scipy's half-step exit skips the "
+        "callback)", True),
+    # 4 iterations reported on the jittered system, but maxiter = 4, 5 or 6 stops after 3
+    # with 1.4e-8 > rtol: the residual-replacement round that made the full run converge
+    # does not happen (or is not counted) with a small maxiter.
+    "gmres_ilu-solver_honest_report": (
+        "gmres_ilu: rerun with maxiter = the reported iterations does not converge", True),
 }
 
 
 def _with_known_failures(pairs):
     out = []
     for plugin, check, pid in pairs:
-        marks = [pytest.mark.xfail(reason=KNOWN_FAILURES[pid], strict=False)] \
-            if pid in KNOWN_FAILURES else []
+        marks = []
+        if pid in KNOWN_FAILURES:
+            reason, strict = KNOWN_FAILURES[pid]
+            marks = [pytest.mark.xfail(reason=reason, strict=strict)]
         out.append(pytest.param(plugin, check, id=pid, marks=marks))
     return out
 

@@ -910,20 +910,22 @@ def _solver_nonsymmetric(solver: Solver, case: dict) -> list[Item]:
 
 
 _system_cases = st.fixed_dictionaries({"system": st.sampled_from(SYSTEM_KINDS)})
+#: every solver check runs on all three systems (deterministic verdicts)
+_ALL_SYSTEMS = tuple({"system": k} for k in SYSTEM_KINDS)
 
 SOLVER_CHECKS: tuple[Check, ...] = (
     Check("solver_spd_residual", "solvers", _solver_spd, _system_cases,
-          examples=({"system": "jittered"},), budget=0.3, doc=_solver_spd.__doc__),
+          examples=_ALL_SYSTEMS, budget=0.3, doc=_solver_spd.__doc__),
     Check("solver_neumann_residual", "solvers", _solver_neumann, _system_cases,
-          examples=({"system": "jittered"},), budget=0.3, doc=_solver_neumann.__doc__),
+          examples=_ALL_SYSTEMS, budget=0.3, doc=_solver_neumann.__doc__),
     Check("solver_matches_direct", "solvers", _solver_direct_agreement, _system_cases,
-          examples=({"system": "poisson_disk"},), budget=0.1, doc=_solver_direct_agreement.__doc__),
+          examples=_ALL_SYSTEMS, budget=0.1, doc=_solver_direct_agreement.__doc__),
     Check("solver_honest_report", "solvers", _solver_honest_report, _system_cases,
-          examples=({"system": "lattice"},), budget=0.1, doc=_solver_honest_report.__doc__),
+          examples=_ALL_SYSTEMS, budget=0.1, doc=_solver_honest_report.__doc__),
     Check("solver_failure_report", "solvers", _solver_failure_report, _system_cases,
-          examples=({"system": "jittered"},), budget=0.1, doc=_solver_failure_report.__doc__),
+          examples=_ALL_SYSTEMS, budget=0.1, doc=_solver_failure_report.__doc__),
     Check("solver_nonsymmetric_residual", "solvers", _solver_nonsymmetric, _system_cases,
-          examples=({"system": "jittered"},), budget=0.1,
+          examples=_ALL_SYSTEMS, budget=0.1,
           applies=lambda cls: not cls.requires_symmetric, doc=_solver_nonsymmetric.__doc__),
 )
 

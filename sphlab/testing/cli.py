@@ -10,6 +10,7 @@ installed).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 
@@ -28,6 +29,8 @@ def main(args: argparse.Namespace) -> int:
     group = SECTION_GROUP.get(args.group, args.group)  # "kernel" is accepted for "kernels"
     if group not in GROUPS:
         return _bad(f"unknown plugin group {args.group!r}; groups: {', '.join(GROUPS)}")
+    if ":" in args.plugin and "" not in sys.path and os.getcwd() not in sys.path:
+        sys.path.insert(0, os.getcwd())  # module:Class from the working directory too
     try:
         cls = get_plugin_class(group, args.plugin)
     except PluginError as exc:
