@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import inspect
 import math
+import re
 import reprlib
 import typing
 from pathlib import Path
@@ -25,9 +26,7 @@ class ConfigError(ValueError):
     """Bad input: the message names the key, the value and what is accepted."""
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_default=True)
-
+class _NoBoolNumbers(BaseModel):
     @field_validator("*", mode="before")
     @classmethod
     def _no_bool_numbers(cls, v: Any, info: Any) -> Any:
@@ -39,8 +38,19 @@ class _Strict(BaseModel):
         return v
 
 
+class _Strict(_NoBoolNumbers):
+    model_config = ConfigDict(extra="forbid", validate_default=True)
+
+
 def _finite(v: float) -> float:
     if v is not None and not math.isfinite(v):
+        raise ValueError("must be a finite number")
+    return v
+
+
+def _finite_or_pass(v: Any) -> Any:
+    """Before validation: refuse NaN/Inf floats (other inputs go on to the type check)."""
+    if isinstance(v, float) and not math.isfinite(v):
         raise ValueError("must be a finite number")
     return v
 
@@ -106,10 +116,11 @@ class CheckpointCfg(_Strict):
     _fin = field_validator("every_minutes")(_finite)
 
 
-class KernelCfg(BaseModel):
+class KernelCfg(_NoBoolNumbers):
     model_config = ConfigDict(extra="allow")
     name: str = "cubic_spline"
     h_ratio: float = Field(1.3, ge=0.5, le=4.0, description="h / mean particle spacing")
+    _fin = field_validator("h_ratio", mode="before")(_finite_or_pass)
 
 
 class PluginCfg(BaseModel):
@@ -309,7 +320,7 @@ def resolve(raw: dict, overrides: dict[str, Any] | None = None, quick: bool = Fa
         try:
             registry.create(group, name, **params)
         except Exception as exc:  # the plugin's own validation: report, never a traceback
-            raise ConfigError(f"{section} ({name}): {exc}") from None
+            raise ConfigError(_plugin_error(section, name, params, exc)) from None
     if cfg.time.dt > cfg.time.t_end:
         raise ConfigError(f"time.dt = {cfg.time.dt}: larger than time.t_end = {cfg.time.t_end}")
     return cfg
@@ -326,6 +337,15 @@ def _plugin_class(section: str, name: str) -> type:
     except Exception as exc:  # importing a module:Class can raise anything
         raise ConfigError(f"{section}.name = {short_repr(name)}: cannot load it: "
                           f"{type(exc).__name__}: {exc}") from None
+
+
+def _plugin_error(section: str, name: str, params: dict[str, Any], exc: Exception) -> str:
+    """A plugin constructor's error, keyed ``section.param`` when it names one parameter
+    (``length must be > 0`` -> ``scene.length: ...``)."""
+    msg = str(exc) or type(exc).__name__
+    named = [k for k in params if isinstance(k, str) and re.search(rf"\b{re.escape(k)}\b", msg)]
+    key = f"{section}.{named[0]}" if len(named) == 1 else section
+    return f"{key}: {msg} ({section} {name})"
 
 
 def _param_types(cls: type) -> dict[str, Any]:
