@@ -74,6 +74,25 @@ def _as_csr(A: Any) -> sp.csr_matrix:
     return sp.csr_matrix(A, dtype=np.float64)
 
 
+SWEEPS = ("symmetric", "forward_backward")
+
+
+def _check_sweep(sweep: str) -> str:
+    if sweep not in SWEEPS:
+        raise ValueError(f"sweep {sweep!r}; accepted: {', '.join(SWEEPS)}")
+    return sweep
+
+
+def _smoothers(smoother: str, sweep: str) -> tuple[tuple, tuple]:
+    """pyamg pre- and post-smoother specs. ``symmetric``: a forward and a backward
+    sweep on each side of the coarse correction; ``forward_backward``: a forward sweep
+    before and a backward sweep after (half the smoothing work; the V-cycle stays a
+    symmetric preconditioner, as CG needs)."""
+    if sweep == "symmetric":
+        return (smoother, {"sweep": "symmetric"}), (smoother, {"sweep": "symmetric"})
+    return (smoother, {"sweep": "forward"}), (smoother, {"sweep": "backward"})
+
+
 def _pruned(A: sp.csr_matrix) -> sp.csr_matrix:
     """A without explicit zeros (A itself when it has none)."""
     if A.nnz and not np.all(A.data):
@@ -193,9 +212,20 @@ class _BaseSolver(Solver):
         self._shape: tuple[int, int] | None = None
         self._pending_setup = 0.0
 
+    #: whether solve measures the initial residual and reports the convergence rate to
+    #: ``_observe`` (the AMG solvers' rebuild rule)
+    _tracks_rate: ClassVar[bool] = False
+
     # -- to implement
     def _setup(self, A: sp.csr_matrix) -> None:
         raise NotImplementedError
+
+    def _observe(self, iterations: int, res_start: float, res: float) -> None:
+        """What one solve did: iterations, relative residual at x0 and at the end."""
+
+    def _wants_setup(self) -> bool:
+        """Whether the next solve must call ``setup`` with its matrix first."""
+        return False
 
     def _prepare(self, A: sp.csr_matrix, proj: _Projector | None) -> None:
         """Extra set-up that depends on the null space (timed as set-up)."""
@@ -240,7 +270,7 @@ class _BaseSolver(Solver):
             if proj.n.shape != (n,):
                 raise ValueError(f"nullspace must have shape ({n},), got {proj.n.shape}")
 
-        if not self._ready or self._shape != A.shape:
+        if not self._ready or self._shape != A.shape or self._wants_setup():
             self.setup(A)
         t0 = time.perf_counter()
         self._prepare(A, proj)
@@ -269,8 +299,11 @@ class _BaseSolver(Solver):
             if proj is not None:
                 x = proj(x)
 
+        res_start = (float(np.linalg.norm(b - A @ x)) / bnorm if self._tracks_rate
+                     else float("nan"))
         iters = 0
         raw = 0
+        res = float("nan")
         round_rtol = rtol
         for _ in range(1 + _MAX_REFINEMENTS):
             left = maxiter - iters if self.iterative else 1
@@ -289,7 +322,10 @@ class _BaseSolver(Solver):
             if res <= rtol or raw != 0 or not self.iterative:
                 break
             round_rtol = _REFINE_MARGIN * rtol
-        res = float(np.linalg.norm(b - A @ x)) / bnorm
+        if not np.isfinite(res) or not np.all(np.isfinite(x)):
+            res = float(np.linalg.norm(b - A @ x)) / bnorm
+        if self._tracks_rate:
+            self._observe(iters, res_start, res)
         if res <= rtol:
             info = 0
         elif raw < 0:
@@ -432,15 +468,24 @@ class GMRESILU(_ILUMixin, _KrylovSolver):
 
 # --------------------------------------------------------------------------- pyamg
 class _AMGSolver(_BaseSolver):
-    """AMG hierarchy management: rebuilt on every ``rebuild_every``-th ``setup`` call.
+    """AMG hierarchy management.
 
-    Between rebuilds the old hierarchy preconditions the *new* matrix passed to
-    ``solve``.
+    The hierarchy is rebuilt on every ``rebuild_every``-th ``setup`` call. A ``solve``
+    with a matrix of the same shape keeps the hierarchy it has: it preconditions the
+    *new* matrix (never solves the old one). With ``rebuild_growth = g > 0`` the solver
+    watches how well it does: the cost of a solve is measured as iterations per decade
+    of residual reduction, and when a solve with a reused hierarchy needs more than g
+    times that of the first solve after the last build, the next solve rebuilds the
+    hierarchy from its own matrix (timed as set-up). A reused hierarchy that fails to
+    converge is rebuilt at once and the solve continues from where it stopped.
+    ``rebuild_growth = 0`` keeps a hierarchy until ``setup`` rebuilds it.
     """
 
     rebuild_every: int = 1
+    rebuild_growth: float = 0.0
     #: whether the hierarchy uses a near-null-space B (smoothed aggregation)
     _uses_B: ClassVar[bool] = False
+    _tracks_rate: ClassVar[bool] = True
 
     def __init__(self, rtol: float = 1e-8, maxiter: int = 500) -> None:
         super().__init__(rtol=rtol, maxiter=maxiter)
@@ -451,6 +496,10 @@ class _AMGSolver(_BaseSolver):
         self._want_B: np.ndarray | None = None
         self._n_setups = 0
         self._M: sla.LinearOperator | None = None
+        self._base_rate: float | None = None  # iterations per decade after the build
+        self._stale = False
+        #: hierarchies built so far (setup, adaptive rule, failed solves)
+        self.n_builds = 0
 
     def _build(self, A: sp.csr_matrix) -> pyamg.multilevel.MultilevelSolver:
         raise NotImplementedError
@@ -463,13 +512,49 @@ class _AMGSolver(_BaseSolver):
         self._ml_matrix = A
         self._ml_B = self._want_B
         self._M = self._ml.aspreconditioner(cycle=self.cycle)
+        self._base_rate = None
+        self._stale = False
+        self.n_builds += 1
+
+    def _observe(self, iterations: int, res_start: float, res: float) -> None:
+        if iterations <= 0 or not (res > 0.0) or not (res_start > res):
+            return
+        rate = iterations / math.log10(res_start / res)
+        if self._base_rate is None:
+            self._base_rate = rate
+        elif self.rebuild_growth > 0 and rate > self.rebuild_growth * self._base_rate:
+            self._stale = True
+
+    def solve(self, A, b, x0=None, rtol=None, maxiter=None, nullspace=None):
+        x, info = super().solve(A, b, x0=x0, rtol=rtol, maxiter=maxiter,
+                                nullspace=nullspace)
+        if info.converged or self.rebuild_growth <= 0 or info.info < 0:
+            return x, info
+        A = _as_csr(A)
+        if self._ml is None or self._fresh(A):
+            return x, info
+        # the reused hierarchy did not get there: rebuild from this matrix (through
+        # setup, as every build), go on from x with the iterations left
+        left = int(self.maxiter if maxiter is None else maxiter) - info.iterations
+        if left <= 0:
+            return x, info
+        self._stale = True
+        x, info2 = super().solve(A, b, x0=x, rtol=rtol, maxiter=left, nullspace=nullspace)
+        return x, SolveInfo(info=info2.info if info2.info <= 0 else info.iterations
+                            + info2.iterations, iterations=info.iterations + info2.iterations,
+                            residual=info2.residual,
+                            setup_seconds=info.setup_seconds + info2.setup_seconds,
+                            solve_seconds=info.solve_seconds + info2.solve_seconds)
 
     def _setup(self, A: sp.csr_matrix) -> None:
         k = max(1, int(self.rebuild_every))
         due = self._n_setups % k == 0
         self._n_setups += 1
-        if self._ml is None or self._ml_shape != A.shape or due:
+        if self._ml is None or self._ml_shape != A.shape or due or self._stale:
             self._rebuild(A)
+
+    def _wants_setup(self) -> bool:
+        return self._stale
 
     def _prepare(self, A: sp.csr_matrix, proj: _Projector | None) -> None:
         if not self._uses_B or proj is None:
@@ -529,8 +614,11 @@ class PyAMGCG(_AMGSolver):
     """Conjugate gradients preconditioned by one smoothed-aggregation V-cycle (pyamg).
 
     ``rebuild_every = k`` rebuilds the hierarchy on every k-th ``setup`` call only; in
-    between, the previous hierarchy preconditions CG on the new matrix. With a null
-    space, the hierarchy is built with ``B = nullspace``.
+    between, the previous hierarchy preconditions CG on the new matrix. ``solve`` on a
+    new matrix of the same shape reuses the hierarchy; ``rebuild_growth`` (default 1.5)
+    rebuilds it when its convergence degrades (see :class:`_AMGSolver`). ``sweep``:
+    ``symmetric`` or ``forward_backward`` smoothing. With a null space, the hierarchy is
+    built with ``B = nullspace``.
     """
 
     description: ClassVar[str] = "CG preconditioned by a pyamg smoothed-aggregation V-cycle"
@@ -539,20 +627,25 @@ class PyAMGCG(_AMGSolver):
     _uses_B: ClassVar[bool] = True
 
     def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500, rebuild_every: int = 1,
+                 rebuild_growth: float = 1.5,
                  strength: str = "symmetric", smoother: str = "block_gauss_seidel",
-                 max_coarse: int = 10, cycle: str = "V") -> None:
+                 sweep: str = "symmetric", max_coarse: int = 10, cycle: str = "V") -> None:
         super().__init__(rtol=rtol, maxiter=maxiter)
         self.rebuild_every = rebuild_every
+        if rebuild_growth < 0:
+            raise ValueError(f"rebuild_growth must be >= 0, got {rebuild_growth}")
+        self.rebuild_growth = rebuild_growth
         self.strength = strength
         self.smoother = smoother
+        self.sweep = _check_sweep(sweep)
         self.max_coarse = max_coarse
         self.cycle = cycle
 
     def _build(self, A: sp.csr_matrix) -> pyamg.multilevel.MultilevelSolver:
-        sm = (self.smoother, {"sweep": "symmetric"})
+        pre, post = _smoothers(self.smoother, self.sweep)
         return pyamg.smoothed_aggregation_solver(
             A, B=self._B(), symmetry="hermitian", strength=self.strength,
-            presmoother=sm, postsmoother=sm, max_coarse=self.max_coarse)
+            presmoother=pre, postsmoother=post, max_coarse=self.max_coarse)
 
     def _run(self, A, b, x0, rtol, maxiter, proj):
         M = _project_operator(self._M, proj, A.shape[0])
@@ -573,12 +666,17 @@ class PyAMGSA(_AMGSolver):
     _uses_B: ClassVar[bool] = True
 
     def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500, rebuild_every: int = 1,
+                 rebuild_growth: float = 1.5,
                  strength: str = "symmetric", smoother: str = "block_gauss_seidel",
-                 max_coarse: int = 10, cycle: str = "V") -> None:
+                 sweep: str = "symmetric", max_coarse: int = 10, cycle: str = "V") -> None:
         super().__init__(rtol=rtol, maxiter=maxiter)
         self.rebuild_every = rebuild_every
+        if rebuild_growth < 0:
+            raise ValueError(f"rebuild_growth must be >= 0, got {rebuild_growth}")
+        self.rebuild_growth = rebuild_growth
         self.strength = strength
         self.smoother = smoother
+        self.sweep = _check_sweep(sweep)
         self.max_coarse = max_coarse
         self.cycle = cycle
 
@@ -602,19 +700,26 @@ class PyAMGRugeStuben(_AMGSolver):
     _ACCELS: ClassVar[tuple[str | None, ...]] = ("cg", "bicgstab", "gmres", None)
 
     def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500, accel: str | None = "cg",
-                 rebuild_every: int = 1, theta: float = 0.25, max_coarse: int = 10,
-                 cycle: str = "V") -> None:
+                 rebuild_every: int = 1,
+                 rebuild_growth: float = 1.5, theta: float = 0.25,
+                 sweep: str = "symmetric", max_coarse: int = 10, cycle: str = "V") -> None:
         if accel not in self._ACCELS:
             raise ValueError(f"accel must be one of {self._ACCELS}, got {accel!r}")
         super().__init__(rtol=rtol, maxiter=maxiter)
         self.accel = accel
         self.rebuild_every = rebuild_every
+        if rebuild_growth < 0:
+            raise ValueError(f"rebuild_growth must be >= 0, got {rebuild_growth}")
+        self.rebuild_growth = rebuild_growth
         self.theta = theta
+        self.sweep = _check_sweep(sweep)
         self.max_coarse = max_coarse
         self.cycle = cycle
 
     def _build(self, A: sp.csr_matrix) -> pyamg.multilevel.MultilevelSolver:
+        pre, post = _smoothers("gauss_seidel", self.sweep)
         return pyamg.ruge_stuben_solver(A, strength=("classical", {"theta": self.theta}),
+                                        presmoother=pre, postsmoother=post,
                                         max_coarse=self.max_coarse)
 
     def _run(self, A, b, x0, rtol, maxiter, proj):

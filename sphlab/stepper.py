@@ -71,6 +71,9 @@ class Numerics:
     #: directed pairs searched every step (the same results to round-off)
     pair_path: str = "fused"
     neighbour_skin: float = 0.3  # Verlet skin in units of h (fused path); 0 = every step
+    #: initial guess of the pressure solve: 0 = zero, 1 = the previous pressure, k > 1 =
+    #: the Galerkin projection of the new system onto the last k pressures (Fischer 1998)
+    warm_start: int = 3
 
 
 @dataclass
@@ -242,8 +245,39 @@ class ISPHStepper:
                 return self._step_reference(state)
             return self._step_fused(state)
 
+    def initial_guess(self, K, f: np.ndarray, p_prev: np.ndarray | None
+                      ) -> np.ndarray | None:
+        """Initial guess of the pressure solve (see ``Numerics.warm_start``).
+
+        With k > 1 previous pressures Z (constant removed), x0 = Z y with
+        (Z^T K Z) y = Z^T f: the best combination of the recent pressures in the energy
+        norm of the new system (K changes every step, so Z^T K Z is formed anew: k
+        sparse products). Nearly dependent columns are cut by a pseudo-inverse.
+        """
+        k = int(self.num.warm_start)
+        if p_prev is None or len(p_prev) != len(f) or k <= 0:
+            self._p_hist = []
+            return None
+        hist = getattr(self, "_p_hist", [])
+        if not hist or hist[0] is not p_prev:
+            hist = [p_prev]
+        self._p_hist = hist = hist[:max(k, 1)]
+        if k == 1 or len(hist) < 2:
+            return p_prev
+        Z = np.column_stack(hist)
+        Z -= Z.mean(axis=0)
+        KZ = K @ Z
+        G = Z.T @ KZ
+        G = 0.5 * (G + G.T)
+        lam, U = np.linalg.eigh(G)
+        keep = lam > 1e-12 * max(float(lam[-1]), 0.0)
+        if not np.any(keep):
+            return p_prev
+        c = U[:, keep].T @ (Z.T @ f)
+        return Z @ (U[:, keep] @ (c / lam[keep]))
+
     def _solve(self, K, f, state: State, rep: StepReport) -> np.ndarray:
-        """Step 5: the pure-Neumann PPE, warm-started from the previous pressure.
+        """Step 5: the pure-Neumann PPE, warm-started from the recent pressures.
 
         A particle without neighbours has an empty row and column in K, a second null
         vector that makes the projected system inconsistent: it gets p = 0 (row
@@ -259,8 +293,10 @@ class ISPHStepper:
             f[lone] = 0.0
             null = self.ones.copy()
             null[lone] = 0.0
-        x0 = state.p if state.p is not None and len(state.p) == len(f) else None
+        x0 = self.initial_guess(K, f, state.p)
         p, info = self.solver.solve(K, f, x0=x0, nullspace=null if null.any() else None)
+        if self.num.warm_start > 1:
+            self._p_hist = [p, *self._p_hist][:self.num.warm_start]
         rep.setup_seconds, rep.solver_seconds = info.setup_seconds, info.solve_seconds
         rep.solver_iterations, rep.solver_residual = info.iterations, info.residual
         rep.solver_converged, rep.solver_info = info.converged, info.info
