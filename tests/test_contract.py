@@ -51,20 +51,8 @@ KNOWN_FAILURES = {
 }
 
 
-def _with_known_failures(pairs):
-    out = []
-    for plugin, check, pid in pairs:
-        marks = []
-        if pid in KNOWN_FAILURES:
-            reason, strict = KNOWN_FAILURES[pid]
-            marks = [pytest.mark.xfail(reason=reason, strict=strict)]
-        out.append(pytest.param(plugin, check, id=pid, marks=marks))
-    return out
-
-
 # --------------------------------------------------------------------------- the suite
-@pytest.mark.parametrize("plugin, check",
-                         _with_known_failures(plugin_check_pairs(registered_plugins())))
+@parametrize_with_checks(registered_plugins(), expected_failures=KNOWN_FAILURES)
 def test_registered_plugin_contract(plugin, check):
     """Every registered plugin (all groups, through sphlab.registry.list_plugins) passes
     every check that applies to it."""

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 from ..interfaces import Plugin
@@ -26,19 +26,33 @@ def plugin_check_pairs(plugins: Iterable[Plugin | type[Plugin]]
     return out
 
 
-def parametrize_with_checks(plugins: Iterable[Plugin | type[Plugin]]) -> Any:
+def parametrize_with_checks(plugins: Iterable[Plugin | type[Plugin]],
+                            expected_failures: Mapping[str, str | tuple[str, bool]] | None = None
+                            ) -> Any:
     """A ``pytest.mark.parametrize("plugin, check", ...)`` over every applicable check of
     every plugin (classes or instances), with ids ``<plugin>-<check>``::
 
         @parametrize_with_checks(registered_plugins())
         def test_contract(plugin, check):
             check(plugin)
+
+    ``expected_failures`` maps ids of known failures to a reason (or ``(reason, strict)``);
+    those pairs are marked ``xfail`` (strict unless told otherwise).
     """
     import pytest
 
-    pairs = plugin_check_pairs(plugins)
-    return pytest.mark.parametrize("plugin, check", [(p, c) for p, c, _ in pairs],
-                                   ids=[i for _, _, i in pairs])
+    expected = dict(expected_failures or {})
+    params = []
+    for plugin, check, pid in plugin_check_pairs(plugins):
+        marks = []
+        if pid in expected:
+            reason = expected.pop(pid)
+            reason, strict = reason if isinstance(reason, tuple) else (reason, True)
+            marks.append(pytest.mark.xfail(reason=reason, strict=strict))
+        params.append(pytest.param(plugin, check, id=pid, marks=marks))
+    if expected:
+        raise ValueError(f"expected_failures names no plugin check: {', '.join(expected)}")
+    return pytest.mark.parametrize("plugin, check", params)
 
 
 def registered_plugins(groups: Iterable[str] | None = None) -> list[type[Plugin]]:
