@@ -542,6 +542,7 @@ class Simulation:
         last_ckpt = time.monotonic()
         signals = _DeferredSignals()
         hard_stop = False  # stopped in the middle of a step: the state is not resumable
+        where = "setting up"  # what the loop was doing, for a crash's reason
         try:
             with signals, self.own_global_rng():
                 while True:
@@ -559,6 +560,7 @@ class Simulation:
                     clipped = dt_nominal > remaining + self.t_tol
                     dt = remaining if clipped else dt_nominal  # land on t_end exactly
                     x_prev, v_prev = self.state.x, self.state.v
+                    where = f"step {self.state.step + 1}"
                     if clipped:
                         self.stepper.dt = dt
                     try:
@@ -567,6 +569,7 @@ class Simulation:
                         if clipped:
                             self.stepper.dt = dt_nominal
                     self._last_dt = dt
+                    where = f"the checks and records of step {self.state.step}"
                     stop = self.check(rep, x_prev, v_prev)
                     final = stop is not None or t_end - self.state.t <= self.t_tol
                     if self.state.step % self.cfg.time.record_every == 0 or final:
@@ -582,6 +585,7 @@ class Simulation:
                     if not final and self._checkpoint_due(last_ckpt):
                         self.wall_seconds += time.perf_counter() - t_wall
                         t_wall = time.perf_counter()
+                        where = f"the checkpoint at step {self.state.step}"
                         self.write_checkpoint()
                         last_ckpt = time.monotonic()
         except KeyboardInterrupt as exc:  # a second Ctrl-C, outside the main thread, or
@@ -590,13 +594,12 @@ class Simulation:
             hard_stop = True
             how = ("Ctrl-C" if type(exc) is KeyboardInterrupt else
                    f"{type(exc).__name__}{': ' + str(exc) if str(exc) else ''}")
-            self.status = RunStatus("interrupted", f"aborted by {how} during step "
-                                    f"{self.state.step + 1}", self.state.step, [],
-                                    float(self.state.t))
+            self.status = RunStatus("interrupted", f"aborted by {how} in {where}",
+                                    self.state.step, [], float(self.state.t))
         except Exception as exc:  # a crash is recorded, never lost
             hard_stop = True
             self._trim_records()
-            self.status = RunStatus("failed", f"crashed during step {self.state.step + 1}: "
+            self.status = RunStatus("failed", f"crashed in {where}: "
                                     f"{type(exc).__name__}: {exc}", self.state.step, [],
                                     float(self.state.t), traceback.format_exc())
         finally:

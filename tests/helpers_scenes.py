@@ -127,3 +127,20 @@ class SlowBox(TinyBox):
 
         time.sleep(self.sleep)
         return {}
+
+
+class NaNInjector(TinyBox):
+    """Fault injection: its diagnostics corrupt the velocity of particle 5 (NaN) once the
+    time passes ``t_nan``; the next step's checks must catch it."""
+
+    description = "test scene: injects a NaN velocity at t_nan"
+
+    def __init__(self, omega: float = 0.25, t_nan: float = 0.005) -> None:
+        self.omega = omega
+        self.t_nan = t_nan
+
+    def diagnostics(self, state, setup):
+        if state.t > self.t_nan and np.all(np.isfinite(state.v)):
+            state.v = state.v.copy()
+            state.v[5] = np.nan
+        return {}
