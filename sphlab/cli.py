@@ -64,7 +64,8 @@ def _resume_command(args: argparse.Namespace, out: Path) -> str:
     for item in args.set or []:
         parts += ["--set", item]
     parts += [flag for flag, on in (("--quick", args.quick), ("--no-plots", args.no_plots),
-                                    ("--no-progress", args.no_progress)) if on]
+                                    ("--no-progress", args.no_progress),
+                                    ("--vtk", getattr(args, "vtk", False))) if on]
     return shlex.join([*parts, "--resume"])
 
 

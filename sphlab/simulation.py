@@ -289,13 +289,21 @@ class Simulation:
 
     def _energy_available(self) -> float:
         """Energy the flow can draw on: initial kinetic + M |g| H (H the box diagonal)
-        + M U_wall^2 / 2; a kinetic energy far above it is a blow-up."""
+        + M U_wall^2 / 2, and, for a body force along a periodic direction (a driven
+        channel), M (g_periodic t_end)^2 / 2 (it cannot accelerate the fluid faster than
+        g t_end); a kinetic energy far above it is a blow-up."""
         s = self.setup
         M = float(np.sum(s.m))
-        g = 0.0 if s.gravity is None else float(np.linalg.norm(s.gravity))
+        g_vec = np.zeros(2) if s.gravity is None else np.asarray(s.gravity, dtype=float)
         x0, x1, y0, y1 = (float(b) for b in s.bounds)
         U = max((abs(float(side.velocity)) for side in s.sides.values()), default=0.0)
-        return self.kinetic_energy() + M * g * math.hypot(x1 - x0, y1 - y0) + 0.5 * M * U**2
+        E = self.kinetic_energy() + M * float(np.linalg.norm(g_vec)) * math.hypot(
+            x1 - x0, y1 - y0) + 0.5 * M * U**2
+        t_end = float(self.cfg.time.t_end)
+        for axis, side in ((0, "left"), (1, "bottom")):
+            if s.sides[side].kind == "periodic" and g_vec[axis]:
+                E += 0.5 * M * (float(g_vec[axis]) * t_end) ** 2
+        return E
 
     def _diagnostics(self) -> dict[str, float]:
         try:
