@@ -162,8 +162,8 @@ def observed_orders(ds: xr.Dataset, reference: str, metric: str) -> list[tuple]:
 
 
 TABLE_METRICS = {
-    "taylor_green": ["metric_l1_error", "metric_decay_rate", "metric_decay_rate_error",
-                     "metric_umax_error"],
+    "taylor_green": ["metric_l1_error", "metric_l1_error_max", "metric_decay_rate",
+                     "metric_decay_rate_error", "metric_umax_error"],
     "couette": ["metric_u_rms_error_t0p5", "metric_u_rms_error_t1", "metric_u_rms_error_t2",
                 "metric_u_rms_error_final", "metric_u_max_error_max", "metric_v_max_final"],
     "poiseuille": ["metric_u_rms_error_t0p5", "metric_u_rms_error_t1",

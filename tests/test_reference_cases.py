@@ -166,11 +166,20 @@ def _run(name: str, **overrides):
     return sim.dataset()
 
 
-def test_taylor_green_short_run():
+def test_taylor_green_short_run(tmp_path):
     """20^2 particles, t = 0.3 (300 steps): measured L1 error 0.023 (peak 0.031 at t ~ 0.1
-    while the shifted lattice settles) and decay-rate error 0.005; bounds 0.05 / 0.02."""
+    while the shifted lattice settles) and decay-rate error 0.005; bounds 0.05 / 0.02.
+    The scene rebuilt from the stored dataset's attributes gives the same metrics."""
+    import xarray as xr
+
+    from sphlab.output import write_atomic
+
     ds = _run("taylor_green", **{"particles.n": 400, "time.t_end": 0.3,
                                  "time.output_every": 0.1})
+    stored = xr.load_dataset(write_atomic(ds, tmp_path / "tg.nc"))
+    scene = Box(**{k: stored.attrs[f"scene_{k}"] for k in Box.param_defaults()})
+    again = scene.metrics(stored)
+    assert again and all(np.isclose(v, ds.attrs[f"metric_{k}"]) for k, v in again.items())
     assert ds.attrs["metric_l1_error"] < 0.05
     assert np.max(ds["l1_error"].values) < 0.06
     assert ds.attrs["metric_decay_rate_error"] < 0.02

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import ast
 import math
+import numbers
 import re
 from pathlib import Path
 from typing import Any, Literal
@@ -253,17 +254,17 @@ class Box(Scene):
         self._body_force = np.array(_pair(self.body_force, "scene.body_force"))
         x0, y0 = self._origin
         self._bounds = (x0, x0 + self._size[0], y0, y0 + self._size[1])
-        if not (isinstance(self.density, (int, float)) and not isinstance(self.density, bool)
+        if not (isinstance(self.density, numbers.Real) and not isinstance(self.density, bool)
                 and math.isfinite(self.density) and self.density > 0):
             raise ValueError(f"scene.density = {self.density!r}: must be a number > 0")
         self.viscosity = _literal(self.viscosity)
         if self.viscosity is not None and not (
-                isinstance(self.viscosity, (int, float)) and math.isfinite(self.viscosity)
+                isinstance(self.viscosity, numbers.Real) and math.isfinite(self.viscosity)
                 and self.viscosity >= 0):
             raise ValueError(f"scene.viscosity = {self.viscosity!r}: must be a number >= 0 "
                              "(or null for physics.viscosity)")
-        if not (isinstance(self.relax_steps, int) and not isinstance(self.relax_steps, bool)
-                and 0 <= self.relax_steps <= 10_000):
+        if not (isinstance(self.relax_steps, numbers.Integral)
+                and not isinstance(self.relax_steps, bool) and 0 <= self.relax_steps <= 10_000):
             raise ValueError(f"scene.relax_steps = {self.relax_steps!r}: must be an integer "
                              "in [0, 10000]")
         if self.placement not in PLACEMENTS:
@@ -654,9 +655,9 @@ class Box(Scene):
             y = ds["y"].values[last]
             p = ds["p"].values[last]
             p_ex = exact.hydrostatic_pressure(y, ds["particle_rho"].values, g, self._bounds[3])
-            axes[0].plot(p - p.mean(), y, ".", ms=1, label="SPH")
-            axes[0].plot(p_ex - p_ex.mean(), y, "k.", ms=0.5, label="rho g depth")
-            axes[0].set_xlabel("p - mean(p) (Pa)")
+            scale = float(np.mean(ds["particle_rho"].values)) * g * self._size[1] or 1.0
+            axes[0].plot(((p - p.mean()) - (p_ex - p_ex.mean())) / scale, y, ".", ms=1.5)
+            axes[0].set_xlabel("(p - mean p) - (p_h - mean p_h), / rho g H")
             axes[0].set_ylabel("y (m)")
             axes[1].semilogy(ds["time"].values, ds["max_speed"].values)
             axes[1].set_xlabel("t (s)")
@@ -708,13 +709,16 @@ def taylor_green_l1(x: np.ndarray, v: np.ndarray, t: float, nu: float, U: float 
 
 def taylor_green_metrics(ds: Any, x: np.ndarray, v: np.ndarray, t: float, nu: float,
                          U: float, L: float) -> dict[str, float]:
-    """L1 error at the final snapshot; decay rate of max|v| fitted (least squares on
-    log max|v|) over the run against 8 pi^2 nu / L^2, and its relative error."""
+    """L1 error at the final snapshot (and its maximum over the run); decay rate of max|v|
+    fitted (least squares on log max|v|) over the run against 8 pi^2 nu / L^2, and its
+    relative error; error of max|v| at the end relative to its initial value decayed."""
     k_exact = exact.taylor_green_decay_rate(nu, L)
     tt = ds["time"].values
     s = ds["max_speed"].values
     ok = s > 0
     out = {"l1_error": taylor_green_l1(x, v, t, nu, U, L), "decay_rate_exact": k_exact}
+    if "l1_error" in ds:
+        out["l1_error_max"] = float(np.max(ds["l1_error"].values))
     if ok.sum() >= 2 and np.ptp(tt[ok]) > 0:
         k_fit = -float(np.polyfit(tt[ok], np.log(s[ok]), 1)[0])
         out["decay_rate"] = k_fit
