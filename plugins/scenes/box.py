@@ -665,12 +665,21 @@ class Box(Scene):
         else:
             prof = self.cavity_profiles(ds, last)
             g = exact.ghia1982(1000 if ref == "cavity_re1000" else 100)
-            axes[0].plot(prof["u"], prof["y"], "o-", ms=3, label="SPH")
-            axes[0].plot(g["u"], g["y"], "ks", ms=3, mfc="none", label="Ghia et al. 1982")
+            x0, _, y0, _, L, _ = self._lengths()
+            U = self._side_specs["top"].velocity
+            s_fine = np.linspace(0.0, 1.0, 101)
+            line = np.concatenate([np.column_stack([np.full_like(s_fine, 0.5), s_fine]),
+                                   np.column_stack([s_fine, np.full_like(s_fine, 0.5)])])
+            vel = kernel_interpolate(ds, last, line * L + [x0, y0], self._bounds,
+                                     self.core_sides()) / U
+            axes[0].plot(vel[:101, 0], s_fine, "-", label="SPH (kernel interpolation)")
+            axes[0].plot(prof["u"], prof["y"], "o", ms=3, color="C0")
+            axes[0].plot(g["u"], g["y"], "ks", ms=4, mfc="none", label="Ghia et al. 1982")
             axes[0].set_xlabel("u / U at x = L/2")
             axes[0].set_ylabel("y / L")
-            axes[1].plot(prof["x"], prof["v"], "o-", ms=3, label="SPH")
-            axes[1].plot(g["x"], g["v"], "ks", ms=3, mfc="none", label="Ghia et al. 1982")
+            axes[1].plot(s_fine, vel[101:, 1], "-", label="SPH (kernel interpolation)")
+            axes[1].plot(prof["x"], prof["v"], "o", ms=3, color="C0")
+            axes[1].plot(g["x"], g["v"], "ks", ms=4, mfc="none", label="Ghia et al. 1982")
             axes[1].set_xlabel("x / L")
             axes[1].set_ylabel("v / U at y = L/2")
         for ax in axes:
