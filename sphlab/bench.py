@@ -619,6 +619,17 @@ def _log_if_wide(setter: Callable, values: np.ndarray, ratio: float = 5.0) -> No
         setter("log")
 
 
+def _sparse_minor_labels(ax) -> None:
+    """No minor tick labels on a log axis that already has major ones (they collide)."""
+    from matplotlib.ticker import NullFormatter
+
+    for axis, scale in ((ax.xaxis, ax.get_xscale()), (ax.yaxis, ax.get_yscale())):
+        lo, hi = sorted(axis.get_view_interval())
+        if scale == "log" and lo > 0 and math.floor(math.log10(hi)) > math.floor(
+                math.log10(lo)):
+            axis.set_minor_formatter(NullFormatter())
+
+
 def _case_label(labels: dict[str, str], varying: list[str]) -> str:
     return ", ".join(labels[a] for a in varying) or "case"
 
@@ -646,15 +657,21 @@ def study_figures(ds: xr.Dataset, outdir: str | Path) -> list[Path]:
         pts = [(lab, idx) for lab, idx in cases if V["status"][idx] == "ok"
                and math.isfinite(V["error"][idx]) and V["error"][idx] > 0]
         if pts:
-            fig, axs = plt.subplots(1, 2, figsize=(12, 5), constrained_layout=True)
+            # colour by the first varying axis other than the refinement one, text labels
+            # from the remaining varying axes: every case is named, the labels stay short
+            ref_name = ds.attrs.get("refinement_axis", "")
+            colour_axis = next((a for a in varying if a != ref_name), None)
+            text_axes = [a for a in varying if a != colour_axis]
+            groups = (list(dict.fromkeys(lab[colour_axis] for lab, _ in pts))
+                      if colour_axis else [None])
+            cmap = plt.get_cmap("tab10" if len(groups) <= 10 else "tab20")
+            fig, axs = plt.subplots(1, 2, figsize=(13, 5.2), constrained_layout=True)
             for ax, (cost_name, scale, xlabel) in zip(axs, (
                     ("median_step_seconds", 1e3, "median wall time per step (ms)"),
                     ("wall_seconds", 1.0, "total wall time (s)")), strict=True):
                 cost = np.array([V[cost_name][idx] * scale for _, idx in pts])
                 err = np.array([V["error"][idx] for _, idx in pts])
                 ok = np.isfinite(cost)
-                ax.scatter(cost[ok], err[ok], s=28, color="tab:blue", zorder=3,
-                           label="case")
                 order = np.argsort(cost[ok], kind="stable")
                 front, best = [], math.inf
                 for k in np.flatnonzero(ok)[order]:
@@ -662,18 +679,33 @@ def study_figures(ds: xr.Dataset, outdir: str | Path) -> list[Path]:
                         front.append(k)
                         best = err[k]
                 if front:
-                    ax.plot(cost[front], err[front], "-o", color="tab:red", lw=1.5, ms=8,
-                            mfc="none", zorder=4, label="Pareto front")
+                    ax.plot(cost[front], err[front], "-", color="tab:red", lw=1.2, zorder=2)
+                    ax.scatter(cost[front], err[front], s=110, facecolors="none",
+                               edgecolors="tab:red", lw=1.5, zorder=4, label="Pareto front")
+                for g, group in enumerate(groups):
+                    sel = [k for k, (lab, _) in enumerate(pts)
+                           if ok[k] and (group is None or lab[colour_axis] == group)]
+                    ax.scatter(cost[sel], err[sel], s=30, color=cmap(g % cmap.N), zorder=3,
+                               label=(f"{colour_axis} = {group}" if group is not None
+                                      else "case"))
+                offsets = ((4, 3), (4, -10), (-4, 9), (4, 14))
                 for k, (lab, _) in enumerate(pts):
                     if ok[k]:
-                        ax.annotate(_case_label(lab, varying), (cost[k], err[k]),
-                                    textcoords="offset points", xytext=(4, 3), fontsize=7)
+                        text = (_case_label(lab, text_axes) if text_axes
+                                else _case_label(lab, varying))
+                        dx_, dy_ = offsets[k % len(offsets)]
+                        ax.annotate(text, (cost[k], err[k]), textcoords="offset points",
+                                    xytext=(dx_, dy_), ha="left" if dx_ > 0 else "right",
+                                    fontsize=7)
                 _log_if_wide(ax.set_xscale, cost[ok])
                 _log_if_wide(ax.set_yscale, err[ok])
+                _sparse_minor_labels(ax)
                 ax.set_xlabel(xlabel)
                 ax.set_ylabel("error (relative L2)")
                 ax.grid(True, which="both", alpha=0.3)
-                ax.legend(fontsize=8)
+            axs[1].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                          title=(f"labels: {', '.join(text_axes)}" if text_axes and
+                                 colour_axis else None), title_fontsize=8)
             fig.suptitle(f"{ds.attrs.get('study_name', '')}: {prob}, error against cost")
             p = outdir / f"pareto_{prob}.png"
             fig.savefig(p, dpi=120)
@@ -726,7 +758,9 @@ def study_figures(ds: xr.Dataset, outdir: str | Path) -> list[Path]:
 def _stability_map(ds, plt, ip: int, prob: str, a_x: str, a_y: str, axes: list[str],
                    status: np.ndarray, outdir: Path) -> Path:
     """Stable / diverged / failed at each pair of values of two axes (the other axes
-    pooled: the mark shows the worst outcome and k/n the stable count)."""
+    pooled: a mixed outcome is marked as such, and k/n counts the stable cases)."""
+    from matplotlib.ticker import NullFormatter
+
     kx, ky = axes.index(a_x), axes.index(a_y)
 
     def positions(a: str):
@@ -738,8 +772,10 @@ def _stability_map(ds, plt, ip: int, prob: str, a_x: str, a_y: str, axes: list[s
     xs, xlab = positions(a_x)
     ys, ylab = positions(a_y)
     sub = status[ip]
-    fig, ax = plt.subplots(figsize=(6.5, 5), constrained_layout=True)
-    style = {"ok": ("o", "tab:green", "stable"), "diverged": ("X", "tab:red", "diverged"),
+    fig, ax = plt.subplots(figsize=(7, 5), constrained_layout=True)
+    style = {"ok": ("o", "tab:green", "stable"),
+             "mixed": ("^", "tab:orange", "stable in some cases"),
+             "diverged": ("X", "tab:red", "diverged"),
              "failed": ("s", "black", "failed")}
     seen = set()
     for i in range(len(xs)):
@@ -749,27 +785,31 @@ def _stability_map(ds, plt, ip: int, prob: str, a_x: str, a_y: str, axes: list[s
             vals = [s for s in np.ravel(sub[tuple(sl)]) if s != "excluded"]
             if not vals:
                 continue
-            worst = ("diverged" if "diverged" in vals else "failed" if "failed" in vals
-                     else "ok")
-            m, col, lab = style[worst]
+            n_ok = vals.count("ok")
+            kind = ("ok" if n_ok == len(vals) else "mixed" if n_ok else
+                    "diverged" if "diverged" in vals else "failed")
+            m, col, lab = style[kind]
             ax.scatter([xs[i]], [ys[j]], marker=m, s=120, color=col,
-                       label=None if worst in seen else lab, zorder=3)
-            seen.add(worst)
+                       label=None if kind in seen else lab, zorder=3)
+            seen.add(kind)
             if len(vals) > 1:
-                ax.annotate(f"{vals.count('ok')}/{len(vals)}", (xs[i], ys[j]),
+                ax.annotate(f"{n_ok}/{len(vals)}", (xs[i], ys[j]),
                             textcoords="offset points", xytext=(8, 6), fontsize=7)
-    for a, vals, lab, setter, ticks in ((a_x, xs, xlab, ax.set_xscale, ax.set_xticks),
-                                        (a_y, ys, ylab, ax.set_yscale, ax.set_yticks)):
+    for a, vals, lab, setter, ticks, axis in (
+            (a_x, xs, xlab, ax.set_xscale, ax.set_xticks, ax.xaxis),
+            (a_y, ys, ylab, ax.set_yscale, ax.set_yticks, ax.yaxis)):
         if lab is not None:
             ticks(vals, lab, rotation=30 if a == a_x else 0, fontsize=8)
         else:
             _log_if_wide(setter, vals)
+            ticks(vals, [f"{v:g}" for v in vals], fontsize=8)
+            axis.set_minor_formatter(NullFormatter())
     ax.set_xlabel(f"{a_x} ({ds[a_x].attrs.get('config_key', '')})")
     ax.set_ylabel(f"{a_y} ({ds[a_y].attrs.get('config_key', '')})")
     ax.set_title(f"{prob}: stability")
     ax.margins(0.15)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     p = outdir / f"stability_{prob}_{a_x}_{a_y}.png"
     fig.savefig(p, dpi=120)
     plt.close(fig)
@@ -986,6 +1026,12 @@ def main(args: argparse.Namespace) -> int:
             client = _connect(args.scheduler)
         except C.ConfigError as exc:
             return bad(str(exc))
+    def _terminate(signum, frame):
+        raise KeyboardInterrupt
+
+    old_term = None
+    if threading.current_thread() is threading.main_thread():
+        old_term = signal.signal(signal.SIGTERM, _terminate)  # stop the workers too
     try:
         ds = run_study(study, outdir, workers=workers, client=client, vtk=vtk)
     except KeyboardInterrupt:
@@ -993,6 +1039,8 @@ def main(args: argparse.Namespace) -> int:
              "to resume")
         return EXIT_INTERRUPTED
     finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
         if client is not None:
             client.close()
     table = format_table(ds)

@@ -34,5 +34,8 @@ quick:
   axes:
     solver: [pyamg_cg, pyamg_sa, cg_jacobi, cg_ilu, direct]
     particles.n: [400, 900, 1600, 3600]
+  exclude:
+    # sparse LU grows fastest with N: about 10 minutes at 3600 particles on two busy cores
+    - {solver: direct, n: 3600}
   reference: {particles.n: 6400}
   limits: {case_seconds: 600, reference_seconds: 1200}
