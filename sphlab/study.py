@@ -233,6 +233,9 @@ def _parse_problems(spec: Any, base_dir: Path) -> list[Problem]:
                 items.append((Path(s).stem, s))
             elif isinstance(s, dict) and "config" in s and isinstance(s["config"], str):
                 items.append((Path(s["config"]).stem, s))
+            elif isinstance(s, dict) and isinstance(s.get("config"), dict):
+                sc = s["config"].get("scene", k)
+                items.append((sc if isinstance(sc, str) else str(sc.get("name", k)), s))
             elif isinstance(s, dict) and isinstance(s.get("scene"), dict | str):
                 sc = s["scene"]
                 items.append((sc if isinstance(sc, str) else str(sc.get("name", k)), s))

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import xarray as xr
 import yaml
+from sphlab_plugins.scenes.vortex import VortexSpindown
 
 from sphlab import bench
 from sphlab.interfaces import SolveInfo, Solver
@@ -60,6 +61,21 @@ class SlowSolver(Solver):
     def solve(self, A, b, x0=None, rtol=None, maxiter=None, nullspace=None):
         time.sleep(1.0)
         return np.zeros_like(b), SolveInfo(info=0, iterations=1, residual=0.0)
+
+
+class ExactSpindown(VortexSpindown):
+    """The spin-down with a stand-in exact-solution metric named ``error``."""
+
+    def metrics(self, ds) -> dict[str, float]:
+        s = ds["max_speed"].values
+        return {"error": abs(float(s[-1]) / float(s[0]) - 1.0), "speed_final": float(s[-1])}
+
+
+class MetricsOnlySpindown(VortexSpindown):
+    """Reports a metric, but no ``error``: measured against a reference run instead."""
+
+    def metrics(self, ds) -> dict[str, float]:
+        return {"speed_final": float(ds["max_speed"].values[-1])}
 
 
 # --------------------------------------------------------------------------- helpers
@@ -265,6 +281,41 @@ def test_crashing_diverging_and_slow_cases_are_recorded(tmp_path):
     mtimes = {p: p.stat().st_mtime_ns for p in (out / "cases").glob("*.nc")}
     assert bench_main(study, out) == 0
     assert mtimes == {p: p.stat().st_mtime_ns for p in (out / "cases").glob("*.nc")}
+
+
+# --------------------------------------------------------------------------- exact
+def test_exact_solution_metrics_replace_the_reference(tmp_path):
+    def problem(scene: str, **study_keys) -> dict:
+        cfg = {**SPINDOWN, "scene": {"name": scene, "placement": "lattice"}}
+        return {"config": cfg, **study_keys}
+
+    spec = {
+        "name": "exact",
+        "problems": {
+            "exact": problem("test_bench:ExactSpindown"),
+            "named": problem("test_bench:MetricsOnlySpindown",
+                             reference={"metric": "speed_final"}),
+            "no_error": problem("test_bench:MetricsOnlySpindown"),
+        },
+        "axes": {"particles.n": [100, 144]},
+        "reference": {"particles.n": 196},
+    }
+    study = write_study(tmp_path, spec)
+    out = tmp_path / "out"
+    assert bench_main(study, out) == 0
+    ds = xr.load_dataset(out / "study.nc")
+    assert ds.attrs["problem_exact_error"] == "exact"
+    assert ds.attrs["problem_named_error"] == "exact"
+    assert ds.attrs["problem_no_error_error"] == "reference"
+    e = ds["error"].sel(problem="exact").values
+    np.testing.assert_allclose(e, ds["metric_error"].sel(problem="exact").values)
+    np.testing.assert_allclose(ds["error"].sel(problem="named").values,
+                               ds["metric_speed_final"].sel(problem="named").values)
+    # the problem without an 'error' metric got its reference run, after its cases
+    refs = list((out / "reference").glob("*.nc"))
+    assert [r.name.split("-")[0] for r in refs] == ["no_error"]
+    assert np.all(np.isfinite(ds["error_max_speed"].sel(problem="no_error").values))
+    assert np.all(np.isnan(ds["error_max_speed"].sel(problem="exact").values))
 
 
 # --------------------------------------------------------------------------- VTK
