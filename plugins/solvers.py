@@ -93,6 +93,36 @@ def _smoothers(smoother: str, sweep: str) -> tuple[tuple, tuple]:
     return (smoother, {"sweep": "forward"}), (smoother, {"sweep": "backward"})
 
 
+def _check_drop(theta: float) -> float:
+    if not (0.0 <= theta < 1.0):
+        raise ValueError(f"hierarchy_drop must be in [0, 1), got {theta}")
+    return theta
+
+
+def _filtered(A: sp.csr_matrix, theta: float) -> sp.csr_matrix:
+    """A with its weak off-diagonal entries lumped onto the diagonal: (i, j) is dropped
+    when |a_ij| < theta sqrt(m_i m_j), m_i = max_k!=i |a_ik| (a symmetric rule), and
+    a_ii += a_ij, so row sums (and a constant null space) are kept. The hierarchy of a
+    filtered matrix preconditions A itself; its smoothing costs fewer nonzeros."""
+    A = _pruned(A)
+    n = A.shape[0]
+    rows = np.repeat(np.arange(n), np.diff(A.indptr))
+    off = rows != A.indices
+    mag = np.where(off, np.abs(A.data), 0.0)
+    m = np.zeros(n)
+    np.maximum.at(m, rows, mag)
+    drop = off & (mag < theta * np.sqrt(m[rows] * m[A.indices]))
+    if not drop.any():
+        return A
+    lump = np.bincount(rows[drop], weights=A.data[drop], minlength=n)
+    keep = ~drop
+    F = sp.csr_matrix((A.data[keep], A.indices[keep], np.concatenate(
+        [[0], np.cumsum(np.bincount(rows[keep], minlength=n))])), shape=A.shape)
+    F = F + sp.diags(lump, format="csr")
+    F.sort_indices()
+    return F
+
+
 def _pruned(A: sp.csr_matrix) -> sp.csr_matrix:
     """A without explicit zeros (A itself when it has none)."""
     if A.nnz and not np.all(A.data):
@@ -498,6 +528,8 @@ class _AMGSolver(_BaseSolver):
         self._M: sla.LinearOperator | None = None
         self._base_rate: float | None = None  # iterations per decade after the build
         self._stale = False
+        self._exact_next = False  # the next build ignores hierarchy_drop (after a failure)
+        self._ml_exact = True
         #: hierarchies built so far (setup, adaptive rule, failed solves)
         self.n_builds = 0
 
@@ -507,7 +539,10 @@ class _AMGSolver(_BaseSolver):
     def _rebuild(self, A: sp.csr_matrix) -> None:
         # explicit zeros (a fixed sparsity pattern with pairs out of range) would count
         # as connections in the strength graph: build from the pruned matrix
-        self._ml = self._build(_pruned(A))
+        theta = 0.0 if self._exact_next else float(getattr(self, "hierarchy_drop", 0.0))
+        self._exact_next = False
+        self._ml = self._build(_filtered(A, theta) if theta > 0 else _pruned(A))
+        self._ml_exact = theta <= 0  # the finest level is A itself (zeros aside)
         self._ml_shape = A.shape
         self._ml_matrix = A
         self._ml_B = self._want_B
@@ -531,15 +566,16 @@ class _AMGSolver(_BaseSolver):
         if info.converged or self.rebuild_growth <= 0 or info.info < 0:
             return x, info
         A = _as_csr(A)
-        if self._ml is None or self._fresh(A):
+        if self._ml is None or (self._fresh(A) and self._ml_exact):
             return x, info
-        # the reused hierarchy did not get there: rebuild from this matrix (through
-        # setup, as every build), go on from x with the iterations left
-        left = int(self.maxiter if maxiter is None else maxiter) - info.iterations
-        if left <= 0:
-            return x, info
+        # the hierarchy (reused, or of a filtered matrix) did not get there: rebuild it
+        # from this matrix itself (through setup, as every build) and solve again, from
+        # x unless x is worse than the start
         self._stale = True
-        x, info2 = super().solve(A, b, x0=x, rtol=rtol, maxiter=left, nullspace=nullspace)
+        self._exact_next = True
+        start = x if info.residual < 1.0 else x0
+        x, info2 = super().solve(A, b, x0=start, rtol=rtol, maxiter=maxiter,
+                                 nullspace=nullspace)
         return x, SolveInfo(info=info2.info if info2.info <= 0 else info.iterations
                             + info2.iterations, iterations=info.iterations + info2.iterations,
                             residual=info2.residual,
@@ -570,7 +606,7 @@ class _AMGSolver(_BaseSolver):
     def _fresh(self, A: sp.csr_matrix) -> bool:
         """Whether the hierarchy's finest matrix is A itself."""
         H = self._ml_matrix
-        if H is None:
+        if H is None or not getattr(self, "_ml_exact", True):
             return False
         if H is A:
             return True
@@ -617,8 +653,13 @@ class PyAMGCG(_AMGSolver):
     between, the previous hierarchy preconditions CG on the new matrix. ``solve`` on a
     new matrix of the same shape reuses the hierarchy; ``rebuild_growth`` (default 1.5)
     rebuilds it when its convergence degrades (see :class:`_AMGSolver`). ``sweep``:
-    ``symmetric`` or ``forward_backward`` smoothing. With a null space, the hierarchy is
-    built with ``B = nullspace``.
+    ``symmetric`` or ``forward_backward`` smoothing. ``hierarchy_drop = theta`` builds the
+    hierarchy from K with the off-diagonal entries below theta sqrt(max_i max_j) lumped
+    onto the diagonal (row sums kept): for SPH matrices the outer neighbours carry a few
+    per cent of a row, and dropping them (theta = 0.1) cut the solve time by about a
+    quarter on the spin-down (CG still solves K itself; docs/performance.md). A solve
+    that fails with a filtered hierarchy is redone with one of K itself. With a null
+    space, the hierarchy is built with ``B = nullspace``.
     """
 
     description: ClassVar[str] = "CG preconditioned by a pyamg smoothed-aggregation V-cycle"
@@ -629,8 +670,10 @@ class PyAMGCG(_AMGSolver):
     def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500, rebuild_every: int = 1,
                  rebuild_growth: float = 1.5,
                  strength: str = "symmetric", smoother: str = "block_gauss_seidel",
-                 sweep: str = "symmetric", max_coarse: int = 10, cycle: str = "V") -> None:
+                 sweep: str = "symmetric", max_coarse: int = 10, cycle: str = "V",
+                 hierarchy_drop: float = 0.0) -> None:
         super().__init__(rtol=rtol, maxiter=maxiter)
+        self.hierarchy_drop = _check_drop(hierarchy_drop)
         self.rebuild_every = rebuild_every
         if rebuild_growth < 0:
             raise ValueError(f"rebuild_growth must be >= 0, got {rebuild_growth}")
@@ -668,8 +711,10 @@ class PyAMGSA(_AMGSolver):
     def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500, rebuild_every: int = 1,
                  rebuild_growth: float = 1.5,
                  strength: str = "symmetric", smoother: str = "block_gauss_seidel",
-                 sweep: str = "symmetric", max_coarse: int = 10, cycle: str = "V") -> None:
+                 sweep: str = "symmetric", max_coarse: int = 10, cycle: str = "V",
+                 hierarchy_drop: float = 0.0) -> None:
         super().__init__(rtol=rtol, maxiter=maxiter)
+        self.hierarchy_drop = _check_drop(hierarchy_drop)
         self.rebuild_every = rebuild_every
         if rebuild_growth < 0:
             raise ValueError(f"rebuild_growth must be >= 0, got {rebuild_growth}")
@@ -702,11 +747,13 @@ class PyAMGRugeStuben(_AMGSolver):
     def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500, accel: str | None = "cg",
                  rebuild_every: int = 1,
                  rebuild_growth: float = 1.5, theta: float = 0.25,
-                 sweep: str = "symmetric", max_coarse: int = 10, cycle: str = "V") -> None:
+                 sweep: str = "symmetric", max_coarse: int = 10, cycle: str = "V",
+                 hierarchy_drop: float = 0.0) -> None:
         if accel not in self._ACCELS:
             raise ValueError(f"accel must be one of {self._ACCELS}, got {accel!r}")
         super().__init__(rtol=rtol, maxiter=maxiter)
         self.accel = accel
+        self.hierarchy_drop = _check_drop(hierarchy_drop)
         self.rebuild_every = rebuild_every
         if rebuild_growth < 0:
             raise ValueError(f"rebuild_growth must be >= 0, got {rebuild_growth}")

@@ -316,8 +316,9 @@ class PairList:
         del ab
         ff = hi < n
         fi = (lo < n) & ~ff
-        a = np.concatenate([lo[ff], lo[fi]]).astype(np.int32)
-        b = np.concatenate([hi[ff], hi[fi]]).astype(np.int32)
+        # intp indices: numpy gathers with int32 indices convert them to intp first
+        a = np.concatenate([lo[ff], lo[fi]]).astype(np.intp)
+        b = np.concatenate([hi[ff], hi[fi]]).astype(np.intp)
         self.n_ff = n_ff = int(np.count_nonzero(ff))
         del lo, hi, ff, fi
         # fluid-fluid pairs ordered by a (memory locality of the gathers)
@@ -326,7 +327,7 @@ class PairList:
         b[:n_ff] = b[:n_ff][order]
         del order
         self.a, self.b = a, b
-        self.src_b = images.src[b].astype(np.int32)
+        self.src_b = images.src[b].astype(np.intp)
         P = len(a)
         ones = np.ones(P)
         # incidence matrices: (S_a q)_i = sum over pairs with a = i, (S_b q)_i likewise

@@ -185,7 +185,8 @@ def assemble_ppe(plist: PairList, laplacian, m: np.ndarray, rho: np.ndarray,
         c_r = c_r * plist.inside[:n_ff]
     w = np.asarray(laplacian.row_weights(m, rho), dtype=float)
     data = np.bincount(plist.slot_a, weights=-np.take(w, plist.a) * c_f, minlength=nnz + 1)
-    data[plist.slot_b] -= np.take(w, plist.b[:n_ff]) * c_r  # one entry per slot
+    data -= np.bincount(plist.slot_b, weights=np.take(w, plist.b[:n_ff]) * c_r,
+                        minlength=nnz + 1)
     data = data[:nnz]
     data[plist.slot_diag] = -np.add.reduceat(data, plist.indptr[:-1])
     return plist.matrix(data), w

@@ -266,7 +266,8 @@ class ISPHStepper:
             return p_prev
         Z = np.column_stack(hist)
         Z -= Z.mean(axis=0)
-        KZ = K @ Z
+        # one sparse product per column (faster than K @ Z on a C-ordered block)
+        KZ = np.column_stack([K @ np.ascontiguousarray(z) for z in Z.T])
         G = Z.T @ KZ
         G = 0.5 * (G + G.T)
         lam, U = np.linalg.eigh(G)
@@ -276,14 +277,15 @@ class ISPHStepper:
         c = U[:, keep].T @ (Z.T @ f)
         return Z @ (U[:, keep] @ (c / lam[keep]))
 
-    def _solve(self, K, f, state: State, rep: StepReport) -> np.ndarray:
+    def _solve(self, K, f, state: State, rep: StepReport,
+               diag: np.ndarray | None = None) -> np.ndarray:
         """Step 5: the pure-Neumann PPE, warm-started from the recent pressures.
 
         A particle without neighbours has an empty row and column in K, a second null
         vector that makes the projected system inconsistent: it gets p = 0 (row
         K_ii = max diag K, f_i = 0) and the null space is the constant on the others."""
         null = self.ones
-        lone = np.flatnonzero(K.diagonal() == 0)
+        lone = np.flatnonzero((K.diagonal() if diag is None else diag) == 0)
         if lone.size:
             lone = lone[np.asarray(abs(K[lone]).sum(axis=1)).ravel() == 0]
         if lone.size:
@@ -344,7 +346,7 @@ class ISPHStepper:
         rep.operator_seconds = time.perf_counter() - t0
 
         # 5. solve (pure Neumann: the constant is the null space)
-        p = self._solve(K, f, state, rep)
+        p = self._solve(K, f, state, rep, diag=K.data[pl.slot_diag])
 
         t0 = time.perf_counter()
         # 6. projection
