@@ -70,6 +70,9 @@ class TimeCfg(_Strict):
     t_end: float = Field(20.0, gt=0.0, description="end time (s)")
     output_every: float = Field(0.5, gt=0.0, description="snapshot interval (s)")
     record_every: int = Field(1, ge=1, description="record the time series every k steps")
+    adaptive: bool = Field(False, description="choose dt each step (CFL, viscous, body-force "
+                           "limits; time.dt is then the largest step)")
+    cfl: float = Field(0.25, gt=0.0, le=1.0, description="CFL safety factor (adaptive dt)")
     _fin = field_validator("dt", "t_end", "output_every")(_finite)
 
 

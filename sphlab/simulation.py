@@ -564,6 +564,9 @@ class Simulation:
                     if remaining <= self.t_tol:
                         break
                     # (adaptive time stepping sets self.stepper.dt here, before the step)
+                    if self.cfg.time.adaptive:
+                        self.stepper.dt = self.stepper.choose_dt(
+                            self.state, cfl=self.cfg.time.cfl, dt_max=self.cfg.time.dt)
                     dt_nominal = float(self.stepper.dt)
                     clipped = dt_nominal > remaining + self.t_tol
                     dt = remaining if clipped else dt_nominal  # land on t_end exactly

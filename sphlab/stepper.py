@@ -121,6 +121,7 @@ class ISPHStepper:
         self.laplacian = laplacian
         self.solver = solver
         self.dt = float(dt)
+        self.dt_max = float(dt)  # the configured step: the cap of choose_dt
         self.h = float(h)
         self.num = numerics or Numerics()
         self.m = np.asarray(setup.m, dtype=float)
@@ -155,6 +156,26 @@ class ISPHStepper:
     def last_pairs(self, pairs: Pairs | None) -> None:
         self._last_pairs = pairs
         self._last_from_plist = False
+
+    # ------------------------------------------------------------------ time step
+    def choose_dt(self, state: State, cfl: float = 0.25, dt_max: float | None = None
+                  ) -> float:
+        """The largest stable step for ``state`` (s), the smallest of
+        cfl h / max|v| (advection), 0.125 h^2 / max(mu/rho) (explicit viscosity) and
+        0.25 sqrt(h / |g|) (body force), the limits of Morris et al. (1997) with the
+        advective sound speed replaced by the flow speed (incompressible SPH), and the
+        cap ``dt_max`` (default: the configured dt)."""
+        limits = [self.dt_max if dt_max is None else float(dt_max)]
+        v2 = np.einsum("ij,ij->i", state.v, state.v)
+        v_max = float(np.sqrt(np.max(v2))) if v2.size else 0.0
+        if v_max > 0:
+            limits.append(cfl * self.h / v_max)
+        nu_max = float(np.max(self.mu / self.rho)) if self.mu.size else 0.0
+        if nu_max > 0:
+            limits.append(0.125 * self.h**2 / nu_max)
+        if self.gravity is not None:
+            limits.append(0.25 * np.sqrt(self.h / float(np.linalg.norm(self.gravity))))
+        return float(min(limits))
 
     # ------------------------------------------------------------------ pieces
     def images(self, x: np.ndarray) -> Images:
