@@ -211,7 +211,9 @@ def time_series_panels(ds: xr.Dataset, names: Sequence[str], path: Path, title: 
         ax = axes.flat[a]
         ax.plot(t, ds[name].values, lw=1.0)
         attrs = ds[name].attrs
-        ax.set_title(attrs.get("long_name", name), fontsize=8)
+        import textwrap
+
+        ax.set_title("\n".join(textwrap.wrap(attrs.get("long_name", name), 62)), fontsize=8)
         ax.set_ylabel(f"{name} ({attrs.get('units', '')})", fontsize=7)
         ax.set_xlabel("t (s)", fontsize=7)
         ax.tick_params(labelsize=7)

@@ -92,9 +92,20 @@ def test_circularity_of_a_circle_and_perimeter_of_an_ellipse():
     itf = TP.interface(x, ell, bounds, dx)
     P = TP.ellipse_perimeter(a, b)
     assert itf["length"] == pytest.approx(P, rel=0.015)
-    circularity = 2 * np.sqrt(np.pi * ell.sum() * dx**2) / itf["length"]
+    assert itf["area"] == pytest.approx(np.pi * a * b, rel=0.01)
+    circularity = 2 * np.sqrt(np.pi * itf["area"]) / itf["length"]
     assert circularity == pytest.approx(2 * np.pi * np.sqrt(a * b) / P, rel=0.02)
     assert circularity < 0.9
+
+
+def test_enclosed_area_subtracts_holes_and_is_nan_at_walls():
+    bounds = (-0.5, 0.5, -1.0, 1.0)
+    x, dx = lattice_state(20000, bounds)
+    r = np.hypot(x[:, 0], x[:, 1])
+    ring = TP.interface(x, (r < 0.3) & (r > 0.15), bounds, dx)
+    assert len(ring["lines"]) == 2
+    assert ring["area"] == pytest.approx(np.pi * (0.3**2 - 0.15**2), rel=0.02)
+    assert np.isnan(TP.interface(x, x[:, 1] > 0, bounds, dx)["area"])
 
 
 def test_ellipse_perimeter_formula():

@@ -85,6 +85,16 @@ def polyline_length(lines: list[np.ndarray]) -> float:
     return float(sum(np.sum(np.hypot(*np.diff(ln, axis=0).T)) for ln in lines))
 
 
+def enclosed_area(lines: list[np.ndarray]) -> float:
+    """Area enclosed by closed contour lines (area units): the sum of their signed
+    shoelace areas (contourpy orients the lines consistently, so holes subtract); NaN when
+    a line is open (the region touches a wall)."""
+    if not lines or not all(np.allclose(ln[0], ln[-1]) for ln in lines):
+        return float("nan")
+    return abs(float(sum(0.5 * np.sum(ln[:-1, 0] * ln[1:, 1] - ln[1:, 0] * ln[:-1, 1])
+                         for ln in lines)))
+
+
 def particle_colour(x: np.ndarray, gx: np.ndarray, gy: np.ndarray, c: np.ndarray
                     ) -> np.ndarray:
     """The colour field sampled at the particles (bilinear)."""
@@ -98,7 +108,8 @@ def interface(x: np.ndarray, indicator: np.ndarray, bounds, dx: float,
               sigma: float = 1.0, spacing: float = 0.5) -> dict[str, Any]:
     """Colour field, its 1/2 contour and the derived measures of one phase indicator.
 
-    Returns a dict with ``lines`` (polylines), ``length`` (total contour length),
+    Returns a dict with ``lines`` (polylines), ``length`` (total contour length), ``area``
+    (area enclosed by the contour, NaN if it meets a wall),
     ``y_max``/``y_min`` (extreme heights of the contour; NaN without contour), ``mixed``
     (fraction of particles whose own-phase colour is below 1/2: particles stranded in the
     other fluid, a measure of how far the interface has smeared), and the grid.
@@ -109,7 +120,7 @@ def interface(x: np.ndarray, indicator: np.ndarray, bounds, dx: float,
     pts = np.concatenate(lines) if lines else np.zeros((0, 2))
     cp = particle_colour(x, gx, gy, c)
     own = np.where(ind > 0.5, cp, 1.0 - cp)
-    return {"lines": lines, "length": polyline_length(lines),
+    return {"lines": lines, "length": polyline_length(lines), "area": enclosed_area(lines),
             "y_max": float(pts[:, 1].max()) if len(pts) else float("nan"),
             "y_min": float(pts[:, 1].min()) if len(pts) else float("nan"),
             "mixed": float(np.mean(own < 0.5)) if len(own) else 0.0,

@@ -116,15 +116,20 @@ class RisingDrop(TwoPhaseScene):
         c = np.sum(m[:, None] * state.x[drop], axis=0) / M
         v = np.sum(m[:, None] * state.v[drop], axis=0) / M
         itf = self.interface_of(state.x, setup.phase, setup.bounds, setup.dx, marked=LIGHT)
-        area = float(np.sum(m / setup.rho[drop]))
+        # equal-area circle: the area inside the same contour (so the smoothing of the
+        # colour field, which draws a small drop's contour slightly inside, cancels); the
+        # particle volumes when the contour meets a wall
+        area = itf["area"]
+        if not np.isfinite(area):
+            area = float(np.sum(m / setup.rho[drop]))
         perimeter = itf["length"]
         return {
             "drop_centroid_x": float(c[0]),
             "drop_centroid_y": float(c[1]),
             "drop_rise_velocity": float(v[1]),
             "drop_perimeter": perimeter,
-            "drop_circularity": 2.0 * np.sqrt(np.pi * area) / perimeter if perimeter > 0
-            else float("nan"),
+            "drop_circularity": float(2.0 * np.sqrt(np.pi * area) / perimeter)
+            if perimeter > 0 else float("nan"),
             "mixed_fraction": itf["mixed"],
         }
 
@@ -138,7 +143,8 @@ class RisingDrop(TwoPhaseScene):
             "drop_perimeter": {"units": "m", "long_name": "length of the drop's c = 1/2 "
                                "colour-field contour"},
             "drop_circularity": {"units": "1", "long_name": "perimeter of the equal-area "
-                                 "circle over the drop's perimeter (1 for a circle)"},
+                                 "circle over the drop's perimeter (1 for a circle), "
+                                 "both from the drop's contour"},
             "mixed_fraction": {"units": "1", "long_name": "fraction of particles stranded in "
                                "the other fluid (own-phase colour < 1/2)"},
         }

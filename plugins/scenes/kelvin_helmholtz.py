@@ -23,6 +23,27 @@ from sphlab.placement import lattice, poisson_disk_regions
 from ._two_phase import HEAVY, LIGHT, TwoPhaseScene, mixing_thickness
 
 
+def layer_lattice(n: int, bounds: tuple[float, float, float, float]) -> np.ndarray:
+    """Cell-centred lattice of exactly n points when n has a factorisation nx * ny whose
+    cells are square within 5% (20,000 = 625 x 32 in a 30 x 1.5 layer); otherwise the
+    nearest square lattice (:func:`sphlab.placement.lattice`)."""
+    x0, x1, y0, y1 = bounds
+    Lx, Ly = x1 - x0, y1 - y0
+    ny = np.arange(1, int(np.sqrt(n * Ly / Lx) * 1.5) + 2)
+    ny = ny[n % ny == 0]
+    if ny.size:
+        cell_aspect = (Lx / (n // ny)) / (Ly / ny)
+        best = int(np.argmin(np.abs(np.log(cell_aspect))))
+        if abs(np.log(cell_aspect[best])) < np.log(1.05):
+            nyb = int(ny[best])
+            nxb = n // nyb
+            xs = x0 + (np.arange(nxb) + 0.5) * Lx / nxb
+            ys = y0 + (np.arange(nyb) + 0.5) * Ly / nyb
+            X, Y = np.meshgrid(xs, ys, indexing="xy")
+            return np.column_stack([X.ravel(), Y.ravel()])
+    return lattice(n, bounds)
+
+
 class _Tank(TwoPhaseScene):
     """A closed tank with a flat interface at y = 0, light above heavy."""
 
@@ -63,8 +84,8 @@ class _Tank(TwoPhaseScene):
         else:
             # one lattice per layer, so that the interface falls between two rows
             x0, x1, y0, y1 = bounds
-            lo = lattice(n - n // 2, (x0, x1, y0, 0.0))
-            hi = lattice(n // 2, (x0, x1, 0.0, y1))
+            lo = layer_lattice(n - n // 2, (x0, x1, y0, 0.0))
+            hi = layer_lattice(n // 2, (x0, x1, 0.0, y1))
             x = np.concatenate([hi, lo])
             phase = np.concatenate([np.full(len(hi), LIGHT, np.int8),
                                     np.full(len(lo), HEAVY, np.int8)])
@@ -193,10 +214,15 @@ class TiltedTank(_Tank):
         x0, x1, y0, y1 = self.bounds
         cx = np.array([x0, x1, x1, x0, x0])
         cy = np.array([y0, y0, y1, y1, y0])
-        fig, ax = plt.subplots(figsize=(9, 9 * max(0.25, abs(np.sin(a)) + 0.15)),
+        box_w = self.length * abs(np.cos(a)) + self.height * abs(np.sin(a))
+        box_h = self.length * abs(np.sin(a)) + self.height * abs(np.cos(a))
+        fig_w = 9.0
+        fig, ax = plt.subplots(figsize=(fig_w, fig_w * max(0.15, box_h / box_w) + 0.7),
                                constrained_layout=True)
-        ax.scatter(X, Y, c=ph, s=max(0.05, 2000.0 / len(x)), cmap="coolwarm", vmin=0, vmax=1,
-                   linewidths=0)
+        dx = float(ds.attrs.get("dx", np.sqrt(self.length * self.height / len(x))))
+        spacing_pt = 0.85 * fig_w * 72 * dx / box_w
+        ax.scatter(X, Y, c=ph, s=float(np.clip((0.9 * spacing_pt) ** 2, 0.05, 30.0)),
+                   cmap="coolwarm", vmin=0, vmax=1, linewidths=0)
         ax.plot(cx * np.cos(a) - cy * np.sin(a), cx * np.sin(a) + cy * np.cos(a), "k-", lw=1)
         span = self.length * 0.08
         ax.annotate("", xy=(x0 * 0.8, -span + y1), xytext=(x0 * 0.8, y1 + span * 0.2),

@@ -139,11 +139,12 @@ class RayleighTaylor(TwoPhaseScene):
         from sphlab.plotting import phase_panels, vectors_and_streamlines
 
         outdir = Path(outdir)
+        k_pi = "pi x" if self.mode == 1 else f"{self.mode:g} pi x"
         fig_no = "7.8" if self.mode == 2 else ("7.10" if self.mode == 1 else "7.8 / 7.10")
         paths = [phase_panels(ds, self._times(ds, (0, 2, 4, 6)), outdir / f"{stem}_phases.png",
                               ncols=4,
-                              title=f"Rayleigh-Taylor, y = -{self.amplitude:g} sin({self.mode:g}"
-                               f" pi x): heavy (red) over light (blue) (Fig. {fig_no})")]
+                              title=f"Rayleigh-Taylor, y = -{self.amplitude:g} sin({k_pi}): "
+                              f"heavy (red) over light (blue) (Fig. {fig_no})")]
         for t in self._times(ds, (2, 6)):
             paths.append(vectors_and_streamlines(
                 ds, t, outdir / f"{stem}_velocity_t{t:g}.png",
