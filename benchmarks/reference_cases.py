@@ -67,6 +67,8 @@ def cases(tier: str) -> list[dict]:
             # cavity, Re = 100, to the steady state
             _case("cavity_re100", 400, 4e-3, 20.0, 1.0),
             _case("cavity_re100", 1600, 2e-3, 20.0, 1.0),
+            # cavity, Re = 1000, one coarse resolution (the full tier has two fine ones)
+            _case("cavity_re1000", 1600, 2e-3, 40.0, 2.5),
         ]
     if tier == "full":
         return [
@@ -111,6 +113,26 @@ def run_case(case: dict, runs_dir: Path | None) -> dict:
            "n_steps": int(sim.state.step), "wall_seconds": wall,
            "median_step_seconds": float(ds.attrs["median_step_seconds"])}
     row.update({k: float(v) for k, v in ds.attrs.items() if k.startswith("metric_")})
+    return row
+
+
+def row_from_run(case: dict, path: Path) -> dict:
+    """A case's row recomputed from its stored run dataset (``--from-runs``): the scene is
+    rebuilt from the dataset's ``scene_*`` attributes and its metrics evaluated again, so
+    changed or new metrics need no rerun."""
+    from sphlab import registry
+
+    ds = xr.load_dataset(path)
+    cls = registry.get_plugin_class("scenes", str(ds.attrs["scene"]))
+    scene = cls(**{k: ds.attrs[f"scene_{k}"] for k in cls.param_defaults()
+                   if f"scene_{k}" in ds.attrs})
+    row = {"case": case["name"], "reference": case["reference"],
+           "status": str(ds.attrs["status"]), "status_reason": str(ds.attrs["status_reason"]),
+           "n_particles": int(ds.attrs["n_particles"]), "side_particles": case["side"],
+           "dt": float(ds.attrs["dt"]), "t_end": float(ds["time"].values[-1]),
+           "n_steps": int(ds.attrs["n_steps"]), "wall_seconds": float(ds.attrs["wall_seconds"]),
+           "median_step_seconds": float(ds.attrs["median_step_seconds"])}
+    row.update({f"metric_{k}": float(v) for k, v in scene.metrics(ds).items()})
     return row
 
 
@@ -216,6 +238,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-o", "--output", default=str(DEFAULT_OUT))
     ap.add_argument("--runs-dir", default=None, help="keep each run dataset and figures")
     ap.add_argument("--list", action="store_true", help="list the cases and exit")
+    ap.add_argument("--from-runs", default=None,
+                    help="recompute the rows of the selected cases from the run datasets "
+                         "kept in this directory (--runs-dir of an earlier call), no runs")
     ap.add_argument("--skip-done", action="store_true",
                     help="skip cases already in the output file with status ok (resume)")
     args = ap.parse_args(argv)
@@ -236,10 +261,19 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     ds = old if old is not None else to_dataset([])
     for c in selected:
-        print(f"running {c['name']} {c['overrides']}", file=sys.stderr, flush=True)
-        rows.append(run_case(c, Path(args.runs_dir) if args.runs_dir else None))
-        print(f"  {rows[-1]['status']} in {rows[-1]['wall_seconds']:.0f} s", file=sys.stderr,
-              flush=True)
+        if args.from_runs:
+            path = Path(args.from_runs) / f"{c['name']}.nc"
+            if not path.is_file():
+                continue
+            rows.append(row_from_run(c, path))
+            if old is not None and c["name"] in set(old["case"].values):
+                # keep the measured wall time of the original call (build included)
+                rows[-1]["wall_seconds"] = float(old["wall_seconds"].sel(case=c["name"]))
+        else:
+            print(f"running {c['name']} {c['overrides']}", file=sys.stderr, flush=True)
+            rows.append(run_case(c, Path(args.runs_dir) if args.runs_dir else None))
+            print(f"  {rows[-1]['status']} in {rows[-1]['wall_seconds']:.0f} s",
+                  file=sys.stderr, flush=True)
         ds = merge(old, to_dataset(rows))
         from sphlab.output import write_atomic
 
