@@ -191,7 +191,8 @@ def test_channel_start_up_short_run(case):
     """10 x 20 particles, t = 0.5 (250 steps) against the series solution at t = 0.25 and
     0.5: measured RMS error 0.0014 / 0.0017 of the velocity scale, max 0.004; bounds
     0.005 / 0.01. The flow stays parallel (v ~ 0)."""
-    ds = _run(case, **{"particles.n": 200, "time.t_end": 0.5, "time.output_every": 0.25})
+    ds = _run(case, **{"particles.n": 200, "time.dt": 0.002, "time.t_end": 0.5,
+                       "time.output_every": 0.25})
     assert ds.attrs["metric_u_rms_error_max"] < 0.005
     assert ds.attrs["metric_u_max_error_max"] < 0.01
     assert "metric_u_rms_error_t0p25" in ds.attrs
@@ -222,3 +223,25 @@ def test_cavity_short_run_metrics():
     assert ds.attrs["metric_u_max_error"] < 0.25
     assert np.isclose(ds.attrs["metric_reynolds"], 100.0)
     assert "metric_profile_change_rate" in ds.attrs
+
+
+def test_benchmark_tiers_name_existing_configs_uniquely():
+    """benchmarks/reference_cases.py: every tier's cases have unique names, existing
+    configs, and time steps below the Morris viscous limit 0.125 h^2 / nu."""
+    import importlib.util
+
+    from sphlab.config import load as load_cfg
+
+    spec = importlib.util.spec_from_file_location(
+        "reference_cases", ROOT / "benchmarks" / "reference_cases.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    for tier in ("quick", "default", "full"):
+        cs = mod.cases(tier)
+        assert len({c["name"] for c in cs}) == len(cs)
+        for c in cs:
+            cfg = load_cfg(c["config"], c["overrides"])
+            box = Box(**cfg.plugin_params("scene"))
+            Lx, Ly = box._size
+            h = cfg.kernel.h_ratio * np.sqrt(Lx * Ly / cfg.particles.n)
+            assert cfg.time.dt <= 0.125 * h**2 / cfg.physics.viscosity, c["name"]

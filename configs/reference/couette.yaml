@@ -10,7 +10,7 @@ scene:
   placement: lattice
   reference: couette
 particles: {n: 800}
-time: {dt: 0.002, t_end: 5.0, output_every: 0.5}
+time: {dt: 0.001, t_end: 5.0, output_every: 0.5}
 physics: {viscosity: 0.1, gravity: 0.0}
 numerics: {ghost_velocity: mirror}
 kernel: {name: cubic_spline, h_ratio: 1.3}
