@@ -541,10 +541,13 @@ class _AMGSolver(_BaseSolver):
         # as connections in the strength graph: build from the pruned matrix
         theta = 0.0 if self._exact_next else float(getattr(self, "hierarchy_drop", 0.0))
         self._exact_next = False
-        self._ml = self._build(_filtered(A, theta) if theta > 0 else _pruned(A))
+        A0 = _filtered(A, theta) if theta > 0 else _pruned(A)
+        self._ml = self._build(A0)
         self._ml_exact = theta <= 0  # the finest level is A itself (zeros aside)
         self._ml_shape = A.shape
-        self._ml_matrix = A
+        # the finest matrix, kept for the freshness test (not A: a copy of A alive beside
+        # the pruned one would cost its size again at 10^6 particles)
+        self._ml_matrix = A0 if self._ml_exact else None
         self._ml_B = self._want_B
         self._M = self._ml.aspreconditioner(cycle=self.cycle)
         self._base_rate = None
@@ -610,6 +613,8 @@ class _AMGSolver(_BaseSolver):
             return False
         if H is A:
             return True
+        if H.shape == A.shape and H.nnz != A.nnz:
+            A = _pruned(A)
         return (H.shape == A.shape and H.nnz == A.nnz and np.array_equal(H.indptr, A.indptr)
                 and np.array_equal(H.indices, A.indices) and np.array_equal(H.data, A.data))
 

@@ -285,6 +285,11 @@ class PairList:
         self.n_builds = 0
         self.x_build: np.ndarray | None = None
 
+    #: attributes of one search, and of one update (released before the next search)
+    _PER_BUILD = ("a", "b", "src_b", "S_a", "S_b", "indptr", "indices", "slot_a", "slot_b",
+                  "slot_diag", "sign", "shift")
+    _PER_STEP = ("x_all", "dx", "dy", "r2", "inside", "r", "W", "F", "gx", "gy")
+
     # ------------------------------------------------------------- search
     @property
     def n_pairs(self) -> int:
@@ -308,19 +313,20 @@ class PairList:
         x = np.asarray(x, dtype=float)
         n = len(x)
         r_s = self.r_c + self.skin
+        # free the previous list and geometry first (peak memory at 10^6 particles)
+        for k in self._PER_BUILD + self._PER_STEP:
+            setattr(self, k, None)
         self.images = images = make_images(x, self.bounds, self.sides, r_s,
                                            self.ghost_velocity)
         ab = cKDTree(images.x).query_pairs(r_s, output_type="ndarray")
-        lo = np.minimum(ab[:, 0], ab[:, 1])
-        hi = np.maximum(ab[:, 0], ab[:, 1])
-        del ab
+        lo, hi = ab[:, 0], ab[:, 1]  # query_pairs gives i < j
         ff = hi < n
         fi = (lo < n) & ~ff
         # intp indices: numpy gathers with int32 indices convert them to intp first
         a = np.concatenate([lo[ff], lo[fi]]).astype(np.intp)
         b = np.concatenate([hi[ff], hi[fi]]).astype(np.intp)
         self.n_ff = n_ff = int(np.count_nonzero(ff))
-        del lo, hi, ff, fi
+        del ab, lo, hi, ff, fi
         # fluid-fluid pairs ordered by a (memory locality of the gathers)
         order = np.argsort(a[:n_ff], kind="stable")
         a[:n_ff] = a[:n_ff][order]
@@ -345,26 +351,31 @@ class PairList:
         pairs. ``slot_a`` / ``slot_b`` give each pair's data index (n_nz = none)."""
         a, b, src_b, n_ff = self.a, self.b, self.src_b, self.n_ff
         diag = np.arange(n, dtype=np.int32)
-        # the unique entries: fluid-fluid both ways and the diagonal
-        rows = np.concatenate([a[:n_ff], b[:n_ff], diag])
-        cols = np.concatenate([b[:n_ff], a[:n_ff], diag])
-        # image entries (a, src b): already present for mirror images; periodic copies
-        # may add new ones (looked up below, added when missing)
+        # image entries (a, src b): already present for mirror images (the source is
+        # nearer to a than its mirror); periodic copies may add new ones (looked up
+        # below, added when missing)
         img = np.arange(n_ff, len(a))
         img = img[src_b[img] != a[img]]
         keys_img = a[img].astype(np.int64) * n + src_b[img]
+        rows_img = np.unique(a[img])  # the rows to look in (particles near a side)
         extra = np.empty(0, dtype=np.int64)
+        id_type = np.int32 if 2 * n_ff + n + len(img) < 2**31 else np.int64
         for _ in range(2):
-            r_all = np.concatenate([rows, (extra // n).astype(np.int32)])
-            c_all = np.concatenate([cols, (extra % n).astype(np.int32)])
-            ids = np.arange(len(r_all), dtype=np.int64)
-            M = sp.coo_matrix((ids, (r_all, c_all)), shape=(n, n)).tocsr()
+            # the unique entries: fluid-fluid both ways, the diagonal, missing images
+            rows = np.concatenate([a[:n_ff], b[:n_ff], diag, extra // n]).astype(np.int32)
+            cols = np.concatenate([b[:n_ff], a[:n_ff], diag, extra % n]).astype(np.int32)
+            ids = np.arange(len(rows), dtype=id_type)
+            M = sp.coo_matrix((ids, (rows, cols)), shape=(n, n)).tocsr()
+            del rows, cols, ids
             M.sort_indices()
-            row_of = np.repeat(np.arange(n, dtype=np.int64), np.diff(M.indptr))
-            keys = row_of * n + M.indices
-            del row_of
-            pos = np.minimum(np.searchsorted(keys, keys_img), len(keys) - 1)
-            found = keys[pos] == keys_img
+            # keys (row * n + column) of the rows holding image entries, in CSR order
+            starts, ends = M.indptr[rows_img], M.indptr[rows_img + 1]
+            lens = ends - starts
+            where = np.repeat(starts - np.cumsum(lens) + lens, lens) + np.arange(lens.sum())
+            keys = np.repeat(rows_img.astype(np.int64), lens) * n + M.indices[where]
+            pos = np.minimum(np.searchsorted(keys, keys_img), max(len(keys) - 1, 0))
+            found = keys[pos] == keys_img if len(keys) else np.zeros(len(img), bool)
+            pos = where[pos] if len(keys) else pos
             if found.all():
                 break
             extra = np.concatenate([extra, np.unique(keys_img[~found])])

@@ -1,0 +1,317 @@
+"""Cost of one projection step: the chapter's resolution, scaling to 10^6 particles, memory.
+
+    python benchmarks/step_cost.py                  # everything (about 15 min on 2 cores)
+    python benchmarks/step_cost.py --quick          # smaller sizes, fewer repeats
+    python benchmarks/step_cost.py --part compare   # only the 14,273-particle comparison
+
+Part ``compare``: the vortex spin-down at 14,273 particles (lattice placement, cubic
+spline, h/dx 1.3, cleary_monaghan, rtol 1e-8, no-slip ghost walls, dt 0.001): the sphlab
+step with pyamg_cg (the chapter configuration), pyamg_cg with a filtered hierarchy and
+pyamg_rs, and the straightforward step of benchmarks/baseline_step.py, stepped in turn in
+one process (so machine noise hits all of them alike). Reported: median and mean wall
+time per step, median CPU time (time.process_time: what the step costs when it gets a
+core; the machine is shared by other processes), the split per phase, the ratio to the
+baseline. The baseline runs with one BLAS thread like the sphlab step; one extra
+baseline step with the default BLAS threading shows what the threads alone cost.
+
+Part ``scaling``: one subprocess per particle count (4,000 ... 1,000,000), dt scaled
+with dx so that the CFL number is the chapter's (0.015) at every N: mean and
+median time per step over a few steps after warm-up (neighbour searches included: the
+mean is the amortised cost), the pressure-solve iterations warm-started as in a run and
+from zero (AMG-CG and Jacobi-CG on the same matrix, for contrast), the peak resident
+memory of the process (resource.getrusage), and the fitted exponent of time ~ N^k.
+
+Results: a table on stdout and benchmarks/results/step_cost.nc (xarray).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+N_CHAPTER = 14273
+PHASES = ("neighbours", "operators", "setup", "solve", "rest")
+VARIANTS = {
+    "pyamg_cg": {"name": "pyamg_cg"},
+    "pyamg_cg_drop0.1": {"name": "pyamg_cg", "hierarchy_drop": 0.1},
+    "pyamg_rs": {"name": "pyamg_rs"},
+}
+
+
+def _simulation(n: int, solver: dict, dt: float = 1e-3, t_end: float = 100.0):
+    from sphlab.config import resolve
+    from sphlab.simulation import Simulation
+
+    cfg = resolve({"scene": {"name": "vortex_spindown", "placement": "lattice"},
+                   "solver": dict(solver)},
+                  {"particles.n": n, "time.t_end": t_end, "time.dt": dt})
+    return Simulation(cfg)
+
+
+def cfl_dt(n: int) -> float:
+    """dt at the CFL number of the chapter's spin-down (dt 0.001 at 14,273 particles):
+    dt ~ dx ~ N^(-1/2), so particles move the same fraction of h per step at every N."""
+    return 1e-3 * float(np.sqrt(N_CHAPTER / n))
+
+
+def _phases(rep) -> dict[str, float]:
+    ph = {"neighbours": rep.neighbour_seconds, "operators": rep.operator_seconds,
+          "setup": rep.setup_seconds, "solve": rep.solver_seconds}
+    ph["rest"] = max(rep.step_seconds - sum(ph.values()), 0.0)
+    return ph
+
+
+# --------------------------------------------------------------------------- compare
+def compare(repeats: int, warmup: int = 5) -> dict:
+    """Interleaved steps of each variant and of the baseline at the chapter's size."""
+    from baseline_step import from_setup
+
+    from sphlab.stepper import blas_threads
+
+    sims = {k: _simulation(N_CHAPTER, v) for k, v in VARIANTS.items()}
+    setup = next(iter(sims.values())).setup
+    base = from_setup(setup, next(iter(sims.values())).h, 1e-3)
+    bstate = [setup.x.copy(), setup.v.copy(), np.zeros(setup.n)]
+    rows: dict[str, list] = {k: [] for k in (*VARIANTS, "baseline")}
+
+    def base_step():
+        c0 = time.process_time()
+        with blas_threads(1):
+            bstate[0], bstate[1], bstate[2], its = base.step(*bstate)
+        cpu = time.process_time() - c0
+        t = base.timings
+        ph = {"neighbours": t["neighbours"], "operators": t["operators"],
+              "setup": t["setup"], "solve": t["solve"]}
+        ph["rest"] = max(t["step"] - sum(ph.values()), 0.0)
+        return t["step"], cpu, ph, its
+
+    for k in range(warmup + repeats):
+        for name, sim in sims.items():
+            c0 = time.process_time()
+            rep = sim.stepper.step(sim.state)
+            cpu = time.process_time() - c0
+            if k >= warmup:
+                rows[name].append((rep.step_seconds, cpu, _phases(rep), rep.solver_iterations))
+        out = base_step()
+        if k >= warmup:
+            rows["baseline"].append(out)
+    # the baseline as written, with the default BLAS threads (slow on a busy machine)
+    t0 = time.perf_counter()
+    bstate[0], bstate[1], bstate[2], _ = base.step(*bstate)
+    default_threads = time.perf_counter() - t0
+    res = {}
+    for name, r in rows.items():
+        wall = np.array([a[0] for a in r])
+        res[name] = {
+            "median_wall": float(np.median(wall)), "mean_wall": float(np.mean(wall)),
+            "median_cpu": float(np.median([a[1] for a in r])),
+            "mean_cpu": float(np.mean([a[1] for a in r])),
+            "phases_median": {p: float(np.median([a[2][p] for a in r])) for p in PHASES},
+            "phases_mean": {p: float(np.mean([a[2][p] for a in r])) for p in PHASES},
+            "iterations": float(np.mean([a[3] for a in r])),
+        }
+    res["baseline_default_threads_one_step"] = default_threads
+    res["searches"] = {k: int(s.stepper.plist.n_builds) for k, s in sims.items()}
+    res["hierarchies"] = {k: int(getattr(s.solver, "n_builds", -1)) for k, s in sims.items()}
+    res["steps"] = warmup + repeats
+    return res
+
+
+# --------------------------------------------------------------------------- scaling
+def child(n: int, steps: int, warmup: int, solver: str, jacobi: bool) -> dict:
+    """One particle count in this (fresh) process; returns a JSON-able dict."""
+    from sphlab_plugins import solvers as S
+
+    from sphlab.stepper import blas_threads
+
+    t0 = time.perf_counter()
+    sim = _simulation(n, VARIANTS[solver], dt=cfl_dt(n))
+    st = sim.stepper
+    build = time.perf_counter() - t0
+    systems = []
+    orig = st.solver.solve
+
+    def spy(K, f, x0=None, nullspace=None):
+        systems[:] = [(K, f, nullspace)]
+        return orig(K, f, x0=x0, nullspace=nullspace)
+
+    st.solver.solve = spy
+    wall, cpu, its, ph = [], [], [], []
+    for k in range(warmup + steps):
+        c0 = time.process_time()
+        rep = st.step(sim.state)
+        if k >= warmup:
+            cpu.append(time.process_time() - c0)
+            wall.append(rep.step_seconds)
+            its.append(rep.solver_iterations)
+            ph.append(_phases(rep))
+    K, f, null = systems[0]
+    cold = {}
+    with blas_threads(1):
+        s = S.PyAMGCG(**{k: v for k, v in VARIANTS[solver].items() if k != "name"}) \
+            if VARIANTS[solver]["name"] == "pyamg_cg" else S.PyAMGRugeStuben()
+        _, info = s.solve(K, f, nullspace=null)
+        cold["amg"] = info.iterations
+        cold["amg_seconds"] = info.setup_seconds + info.solve_seconds
+        if jacobi:
+            _, info = S.CGJacobi(maxiter=20000).solve(K, f, nullspace=null)
+            cold["jacobi"] = info.iterations if info.converged else -info.iterations
+            cold["jacobi_seconds"] = info.solve_seconds
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return {"n": int(sim.setup.n), "build_seconds": build, "wall": wall, "cpu": cpu,
+            "iterations": its, "phases": ph, "cold": cold,
+            "searches": int(st.plist.n_builds), "steps": warmup + steps,
+            "pairs": int(st.plist.n_pairs), "nnz": int(st.plist.n_nz),
+            "peak_rss_bytes": int(ru.ru_maxrss) * 1024}
+
+
+def scaling(sizes: list[int], steps: int, warmup: int, solver: str) -> list[dict]:
+    out = []
+    for n in sizes:
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--child", str(n),
+               "--steps", str(steps), "--warmup", str(warmup), "--solver", solver]
+        if n <= 300_000:
+            cmd.append("--jacobi")
+        t0 = time.perf_counter()
+        r = subprocess.run(cmd, capture_output=True, text=True, cwd=HERE.parent)
+        if r.returncode != 0:
+            print(r.stderr[-3000:], file=sys.stderr)
+            raise SystemExit(f"child N={n} failed")
+        d = json.loads(r.stdout.strip().splitlines()[-1])
+        d["process_seconds"] = time.perf_counter() - t0
+        out.append(d)
+        print(f"  N={d['n']:>9,d}: {np.mean(d['wall']) * 1e3:8.1f} ms/step (mean wall), "
+              f"{np.median(d['cpu']) * 1e3:8.1f} ms (median cpu), "
+              f"peak RSS {d['peak_rss_bytes'] / 2**30:5.2f} GiB", flush=True)
+    return out
+
+
+# --------------------------------------------------------------------------- report
+def fit_exponent(n: np.ndarray, t: np.ndarray) -> float:
+    """Slope of log t against log N (least squares)."""
+    return float(np.polyfit(np.log(n), np.log(t), 1)[0])
+
+
+def report(cmp: dict | None, scal: list[dict] | None, solver: str) -> None:
+    import xarray as xr
+
+    ds = xr.Dataset(attrs={"title": "sphlab step cost (benchmarks/step_cost.py)",
+                           "machine": f"{os.cpu_count()} CPUs",
+                           "note": "wall times on a shared machine: medians, and CPU time"})
+    if cmp is not None:
+        names = [*VARIANTS, "baseline"]
+        print(f"\nOne step at N = {N_CHAPTER:,} (lattice spin-down, walls, rtol 1e-8), "
+              f"{cmp['steps']} steps each, interleaved; ms")
+        print(f"{'step':18s} {'median':>8s} {'mean':>8s} {'cpu':>8s} {'x base':>7s} "
+              + " ".join(f"{p:>10s}" for p in PHASES) + "  its")
+        b = cmp["baseline"]["median_wall"]
+        for k in names:
+            r = cmp[k]
+            print(f"{k:18s} {r['median_wall'] * 1e3:8.1f} {r['mean_wall'] * 1e3:8.1f} "
+                  f"{r['median_cpu'] * 1e3:8.1f} {b / r['median_wall']:7.2f} "
+                  + " ".join(f"{r['phases_median'][p] * 1e3:10.1f}" for p in PHASES)
+                  + f"  {r['iterations']:.1f}")
+        print(f"baseline with default BLAS threads, one step: "
+              f"{cmp['baseline_default_threads_one_step'] * 1e3:.0f} ms; neighbour "
+              f"searches {cmp['searches']}, AMG hierarchies {cmp['hierarchies']}")
+        ds = ds.assign_coords(variant=names, phase=list(PHASES))
+        for key in ("median_wall", "mean_wall", "median_cpu", "mean_cpu", "iterations"):
+            ds[f"compare_{key}"] = ("variant", [cmp[k][key] for k in names])
+        ds["compare_phase_median"] = (("variant", "phase"),
+                                      [[cmp[k]["phases_median"][p] for p in PHASES]
+                                       for k in names])
+        ds["compare_phase_mean"] = (("variant", "phase"),
+                                    [[cmp[k]["phases_mean"][p] for p in PHASES]
+                                     for k in names])
+        for v in ds.data_vars:
+            if v.startswith("compare_") and v != "compare_iterations":
+                ds[v].attrs["units"] = "s"
+        ds["compare_iterations"].attrs["units"] = "1"
+        ds.attrs["compare_speedup_median_wall"] = b / cmp["pyamg_cg"]["median_wall"]
+        ds.attrs["baseline_default_threads_one_step_s"] = \
+            cmp["baseline_default_threads_one_step"]
+    if scal:
+        n = np.array([d["n"] for d in scal], float)
+        mean_wall = np.array([np.mean(d["wall"]) for d in scal])
+        med_cpu = np.array([np.median(d["cpu"]) for d in scal])
+        mean_cpu = np.array([np.mean(d["cpu"]) for d in scal])
+        k_wall = fit_exponent(n, mean_wall)
+        k_cpu = fit_exponent(n, mean_cpu)
+        amg_w = np.array([np.mean(d["iterations"]) for d in scal])
+        amg_c = np.array([d["cold"]["amg"] for d in scal], float)
+        jac = np.array([d["cold"].get("jacobi", np.nan) for d in scal], float)
+        rss = np.array([d["peak_rss_bytes"] for d in scal], float)
+        print(f"\nScaling ({solver}); time per step includes amortised neighbour searches")
+        print(f"{'N':>10s} {'mean ms':>9s} {'cpu ms':>9s} {'us/part':>8s} {'AMG warm':>9s} "
+              f"{'AMG cold':>9s} {'Jacobi':>8s} {'RSS GiB':>8s} {'searches':>8s}")
+        for i, d in enumerate(scal):
+            print(f"{int(n[i]):>10,d} {mean_wall[i] * 1e3:9.1f} {mean_cpu[i] * 1e3:9.1f} "
+                  f"{mean_cpu[i] / n[i] * 1e6:8.2f} {amg_w[i]:9.1f} {amg_c[i]:9.0f} "
+                  f"{jac[i]:8.0f} {rss[i] / 2**30:8.2f} {d['searches']:>4d}/{d['steps']}")
+        spread = (amg_c.max() - amg_c.min()) / amg_c.min()
+        print(f"fitted exponent: time ~ N^{k_cpu:.3f} (CPU), N^{k_wall:.3f} (wall); "
+              f"AMG-CG cold iterations spread {100 * spread:.0f}% over the range")
+        ds = ds.assign_coords(n=n.astype(int))
+        ds["mean_step_seconds"] = ("n", mean_wall, {"units": "s"})
+        ds["mean_step_cpu_seconds"] = ("n", mean_cpu, {"units": "s"})
+        ds["median_step_cpu_seconds"] = ("n", med_cpu, {"units": "s"})
+        ds["phase_seconds"] = (("n", "phase"), [[np.mean([p[q] for p in d["phases"]])
+                                                 for q in PHASES] for d in scal],
+                               {"units": "s", "long_name": "mean wall time per phase"})
+        ds["amg_iterations_warm"] = ("n", amg_w, {"units": "1"})
+        ds["amg_iterations_cold"] = ("n", amg_c, {"units": "1"})
+        ds["jacobi_iterations_cold"] = ("n", jac, {"units": "1",
+                                                   "long_name": "CG-Jacobi from zero"})
+        ds["peak_rss_bytes"] = ("n", rss, {"units": "bytes"})
+        ds.attrs["scaling_solver"] = solver
+        ds.attrs["scaling_exponent_cpu"] = k_cpu
+        ds.attrs["scaling_exponent_wall"] = k_wall
+        ds.attrs["amg_cold_iteration_spread"] = spread
+    RESULTS.mkdir(exist_ok=True)
+    path = RESULTS / "step_cost.nc"
+    tmp = path.with_suffix(".nc.tmp")
+    ds.to_netcdf(tmp)
+    os.replace(tmp, path)
+    print(f"wrote {path}")
+
+
+def main() -> None:
+    warnings.filterwarnings("ignore")
+    sys.path.insert(0, str(HERE))
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--part", choices=("all", "compare", "scaling"), default="all")
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--sizes", default="4000,16000,64000,256000,1000000")
+    ap.add_argument("--solver", default="pyamg_cg", choices=list(VARIANTS))
+    ap.add_argument("--child", type=int)
+    ap.add_argument("--steps", type=int, default=8)
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--jacobi", action="store_true")
+    a = ap.parse_args()
+    if a.child:
+        print(json.dumps(child(a.child, a.steps, a.warmup, a.solver, a.jacobi)))
+        return
+    sizes = [int(s) for s in a.sizes.split(",")]
+    repeats = a.repeats
+    if a.quick:
+        sizes, repeats, a.steps = [s for s in sizes if s <= 64000], 8, 4
+    cmp = compare(repeats) if a.part in ("all", "compare") else None
+    scal = scaling(sizes, a.steps, a.warmup, a.solver) if a.part in ("all", "scaling") \
+        else None
+    report(cmp, scal, a.solver)
+
+
+if __name__ == "__main__":
+    main()
