@@ -4,9 +4,11 @@
 # rotated in the tank's frame), g = 1. The chapter does not give the tank: 30 x 3 is long
 # enough that the fronts from the end walls reach the middle only at about t = 14 s, and
 # tall enough for the viscous shear layer (about 1.4 thick by t = 14 s); docs/two_phase.md.
+# Poisson-disk positions: their irregularity seeds the billows (on a lattice the middle of
+# the tank stays flat until the fronts from the end walls arrive).
 # Boundary layer, shifting and the density check: as in rayleigh_taylor.yaml.
 scene: {name: kelvin_helmholtz, length: 30.0, height: 3.0, tilt: 30.0, density_ratio: 2.0,
-        placement: lattice, middle: 0.2}
+        placement: poisson_disk, middle: 0.2}
 particles: {n: 40000}
 time: {dt: 0.001, t_end: 14.0, output_every: 0.5}
 physics: {viscosity: 0.0118, gravity: 1.0, viscosity_kind: dynamic}

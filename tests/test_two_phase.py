@@ -128,7 +128,7 @@ def test_drop_diagnostics_of_a_known_set():
 
 
 def test_tank_diagnostics_of_a_known_state():
-    scene = TiltedTank(length=10.0, height=1.0)
+    scene = TiltedTank(length=10.0, height=1.0, placement="lattice")
     setup = scene.build(4000, 0.0118, 1.0)
     v = np.zeros((setup.n, 2))
     v[:, 0] = np.where(setup.phase == TP.LIGHT, 0.7, -0.4)

@@ -106,7 +106,10 @@ class _Tank(TwoPhaseScene):
 
 
 class TiltedTank(_Tank):
-    """Thorpe's tilted tank: a long closed tank, light over heavy, tilted by ``tilt``."""
+    """Thorpe's tilted tank: a long closed tank, light over heavy, tilted by ``tilt``.
+
+    Poisson-disk positions by default: their irregularity seeds the instability (on a
+    lattice the middle of the tank stays flat until the end-wall fronts arrive)."""
 
     description = "Kelvin-Helmholtz instability in a tilted tank (chapter 7, Figs. 7.14-7.16)"
     defaults: ClassVar[dict] = {
@@ -123,7 +126,7 @@ class TiltedTank(_Tank):
 
     def __init__(self, length: float = 30.0, height: float = 3.0, tilt: float = 30.0,
                  density_ratio: float = 2.0, rho_light: float = 1.0,
-                 placement: str = "lattice", middle: float = 0.2) -> None:
+                 placement: str = "poisson_disk", middle: float = 0.2) -> None:
         self._init_tank(length, height, density_ratio, rho_light, placement)
         if not isinstance(tilt, (int, float)) or not -90.0 < tilt < 90.0:
             raise ValueError(f"tilt must be an angle in degrees in (-90, 90), got {tilt!r}")
