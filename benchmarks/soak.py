@@ -8,8 +8,11 @@ snapshots) grow with it; their size is computed from their contents and subtract
 
     unexplained growth = (RSS_end - RSS_start) - (records_end - records_start)
 
-with RSS_start taken after a warm-up of 200 steps (imports, caches and first allocations
-done). The verdict fails when the unexplained growth exceeds 3% of RSS_start.
+with RSS_start taken after a warm-up that includes the first checkpoint and dataset flush
+(step 1,000) plus 250 steps: the first flush loads the netCDF/HDF5 libraries and xarray's
+writing machinery once (about 30 MiB, measured: later flushes add nothing), which is not
+growth per step. The RSS after 200 steps is reported too. The verdict fails when the
+unexplained growth exceeds 3% of RSS_start.
 
 Prints a table and writes benchmarks/results/soak.nc (the RSS curve over steps).
 
@@ -32,8 +35,10 @@ from sphlab.output import versions, write_atomic
 from sphlab.simulation import Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
-WARMUP = 200
+EARLY = 200  # steps: solver and caches set up, before the first checkpoint
+CKPT_EVERY = 1000
 EVERY = 250
+WARMUP = CKPT_EVERY + EVERY  # first sample after the first checkpoint and flush
 TOLERANCE = 0.03
 
 
@@ -74,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     dt = 0.002
     cfg = C.load(ROOT / "configs/vortex_spindown.yaml",
                  {"particles.n": n, "time.dt": dt, "time.t_end": steps * dt,
-                  "time.output_every": 0.5, "checkpoint.every_steps": 1000,
+                  "time.output_every": 0.5, "checkpoint.every_steps": CKPT_EVERY,
                   "checkpoint.every_minutes": 0})
     sim = Simulation(cfg)
     samples: list[tuple[int, float, int, int]] = []  # step, wall, rss, records
@@ -84,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     def watched(state):
         rep = step(state)
         k = state.step
-        if k == 1 or k == WARMUP or k % EVERY == 0:
+        if k in (1, EARLY) or k % EVERY == 0:
             samples.append((k, time.perf_counter() - t0, rss_bytes(), records_bytes(sim)))
         return rep
 
@@ -97,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
                         records_bytes(sim)))
     wall = time.perf_counter() - t0
     k, w, rss, rec = (np.array(c) for c in zip(*samples, strict=True))
-    i0 = int(np.flatnonzero(k == WARMUP)[0]) if np.any(k == WARMUP) else 0
+    ie = int(np.flatnonzero(k == EARLY)[0]) if np.any(k == EARLY) else 0
+    i0 = int(np.flatnonzero(k == WARMUP)[0]) if np.any(k == WARMUP) else ie
     rss0, rss1 = int(rss[i0]), int(rss[-1])
     rec0, rec1 = int(rec[i0]), int(rec[-1])
     growth = rss1 - rss0
@@ -111,10 +117,12 @@ def main(argv: list[str] | None = None) -> int:
           f"{wall:.0f} s wall, median step {ms:.1f} ms, "
           f"{len(sim.snapshots)} snapshots, checkpoints every 1000 steps")
     print(f"{'':28s} {'RSS MiB':>9s} {'records MiB':>12s}")
-    for label, j in (("start", 0), ("after warm-up", i0), ("end", len(k) - 1)):
+    for label, j in (("start", 0), ("early", ie), ("after 1st checkpoint", i0),
+                     ("end", len(k) - 1)):
         name = f"{label} (step {k[j]})"
         print(f"{name:28s} {rss[j] * mib:9.1f} {rec[j] * mib:12.2f}")
-    print(f"{'growth after warm-up':28s} {growth * mib:9.2f} {(rec1 - rec0) * mib:12.2f}")
+    name = f"growth since step {k[i0]}"
+    print(f"{name:28s} {growth * mib:9.2f} {(rec1 - rec0) * mib:12.2f}")
     print(f"unexplained growth {unexplained * mib:.2f} MiB = {100 * frac:.2f}% of RSS "
           f"(tolerance {100 * TOLERANCE:.0f}%); peak RSS {peak_rss_bytes() * mib:.1f} MiB: "
           f"{verdict}")
@@ -129,6 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         attrs={"title": "sphlab soak: memory over a long run", "n_particles": sim.setup.n,
                "n_steps": int(sim.state.step), "dt": dt, "status": status.status,
                "rss_start_mib": rss0 * mib, "rss_end_mib": rss1 * mib,
+               "baseline_step": int(k[i0]), "rss_early_mib": float(rss[ie]) * mib,
                "records_growth_mib": (rec1 - rec0) * mib,
                "unexplained_growth_mib": unexplained * mib,
                "unexplained_growth_fraction": frac, "tolerance": TOLERANCE,
