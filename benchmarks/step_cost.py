@@ -21,7 +21,8 @@ mean is the amortised cost), the pressure-solve iterations warm-started as in a 
 from zero (AMG-CG and Jacobi-CG on the same matrix, for contrast), the peak resident
 memory of the process (resource.getrusage), and the fitted exponent of time ~ N^k.
 
-Results: a table on stdout and benchmarks/results/step_cost.nc (xarray).
+Results: a table on stdout and benchmarks/results/step_cost_<parts>.nc (xarray):
+step_cost_compare.nc, step_cost_scaling_<solver>.nc.
 """
 
 from __future__ import annotations
@@ -279,7 +280,10 @@ def report(cmp: dict | None, scal: list[dict] | None, solver: str) -> None:
         ds.attrs["scaling_exponent_wall"] = k_wall
         ds.attrs["amg_cold_iteration_spread"] = spread
     RESULTS.mkdir(exist_ok=True)
-    path = RESULTS / "step_cost.nc"
+    # one file per part (and per solver for the scaling), so parts can be rerun alone
+    stem = "step_cost_" + "_".join((["compare"] if cmp is not None else [])
+                                   + ([f"scaling_{solver}"] if scal else []))
+    path = RESULTS / f"{stem}.nc"
     tmp = path.with_suffix(".nc.tmp")
     ds.to_netcdf(tmp)
     os.replace(tmp, path)

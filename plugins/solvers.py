@@ -530,6 +530,7 @@ class _AMGSolver(_BaseSolver):
         self._stale = False
         self._exact_next = False  # the next build ignores hierarchy_drop (after a failure)
         self._ml_exact = True
+        self._rng_at_build = None
         #: hierarchies built so far (setup, adaptive rule, failed solves)
         self.n_builds = 0
 
@@ -540,7 +541,13 @@ class _AMGSolver(_BaseSolver):
         # explicit zeros (a fixed sparsity pattern with pairs out of range) would count
         # as connections in the strength graph: build from the pruned matrix
         theta = 0.0 if self._exact_next else float(getattr(self, "hierarchy_drop", 0.0))
+        if self._exact_next and self._rng_at_build is not None:
+            # the redo after a failure draws the random start vectors of pyamg's spectral
+            # radius estimates that the failed build drew: it builds the hierarchy an
+            # unfiltered solver would have built, whatever the failed attempt consumed
+            np.random.set_state(self._rng_at_build)
         self._exact_next = False
+        self._rng_at_build = np.random.get_state() if theta > 0 else None
         A0 = _filtered(A, theta) if theta > 0 else _pruned(A)
         self._ml = self._build(A0)
         self._ml_exact = theta <= 0  # the finest level is A itself (zeros aside)
@@ -572,12 +579,15 @@ class _AMGSolver(_BaseSolver):
         if self._ml is None or (self._fresh(A) and self._ml_exact):
             return x, info
         # the hierarchy (reused, or of a filtered matrix) did not get there: rebuild it
-        # from this matrix itself (through setup, as every build) and solve again, from
-        # x unless x is worse than the start
+        # from this matrix itself (through setup, as every build) and go on with the
+        # iterations left, from x unless x is worse than the start
         self._stale = True
         self._exact_next = True
+        left = int(self.maxiter if maxiter is None else maxiter) - info.iterations
+        if left <= 0:
+            return x, info  # the next solve starts with the new hierarchy
         start = x if info.residual < 1.0 else x0
-        x, info2 = super().solve(A, b, x0=start, rtol=rtol, maxiter=maxiter,
+        x, info2 = super().solve(A, b, x0=start, rtol=rtol, maxiter=left,
                                  nullspace=nullspace)
         return x, SolveInfo(info=info2.info if info2.info <= 0 else info.iterations
                             + info2.iterations, iterations=info.iterations + info2.iterations,

@@ -229,16 +229,19 @@ def test_adaptive_rule_rebuilds_when_convergence_degrades(cls):
     assert s.n_builds == 2 and info.converged
 
 
-def test_failed_solve_with_a_reused_hierarchy_is_redone_with_a_new_one():
+def test_failed_solve_with_a_reused_hierarchy_rebuilds_it():
+    """A reused hierarchy that does not converge within maxiter is rebuilt from the
+    failing matrix for the next solve (maxiter is never exceeded)."""
     systems = _ppe_sequence(2)
     K, f = systems[0]
     n = K.shape[0]
-    s = S.PyAMGCG(maxiter=3)
+    s = S.PyAMGCG()
     s.solve(K, f, nullspace=np.ones(n))
     A = (K + K @ K * (1.0 / abs(K).max())).tocsr()  # another SPSD matrix, same null space
-    x, info = s.solve(A, f, x0=None, nullspace=np.ones(n))
-    assert s.n_builds == 2  # rebuilt from A after the failure
-    assert info.iterations > 3  # both rounds counted
+    x, info = s.solve(A, f, maxiter=2, nullspace=np.ones(n))
+    assert not info.converged and info.iterations <= 2 and s.n_builds == 1
+    x, info = s.solve(A, f, nullspace=np.ones(n))
+    assert s.n_builds == 2 and info.converged  # rebuilt from A
 
 
 def test_filtered_hierarchy_keeps_row_sums_and_solves_the_full_matrix():
