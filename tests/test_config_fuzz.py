@@ -32,7 +32,8 @@ TESTS = Path(__file__).resolve().parent
 BASE: dict = {
     "scene": {"name": "vortex_spindown", "placement": "lattice", "omega": 0.25},
     "particles": {"n": 100},
-    "time": {"dt": 0.002, "t_end": 0.004, "output_every": 0.002, "record_every": 1},
+    "time": {"dt": 0.002, "t_end": 0.004, "output_every": 0.002, "record_every": 1,
+             "adaptive": False, "cfl": 0.25},
     "physics": {"viscosity": 0.00118, "gravity": 0.0, "viscosity_kind": "dynamic"},
     "kernel": {"name": "cubic_spline", "h_ratio": 1.3},
     "laplacian": {"name": "cleary_monaghan"},
@@ -118,6 +119,13 @@ INVALID: dict[str, st.SearchStrategy] = {
     "time.t_end": st.one_of(NOT_A_NUMBER, NON_POSITIVE, NAN_INF),
     "time.output_every": st.one_of(NOT_A_NUMBER, NON_POSITIVE, NAN_INF),
     "time.record_every": st.one_of(NOT_AN_INT, st.integers(max_value=0)),
+    "time.cfl": st.one_of(NOT_A_NUMBER, NON_POSITIVE, st.floats(min_value=1.0001), NAN_INF),
+    "time.adaptive": st.one_of(
+        st.text(max_size=6).filter(lambda s: s.strip().lower() not in (
+            "0", "off", "f", "false", "n", "no", "1", "on", "t", "true", "y", "yes")),
+        st.floats(allow_nan=True).filter(lambda f: f not in (0.0, 1.0)),
+        st.integers().filter(lambda i: i not in (0, 1)),
+        st.lists(st.booleans(), max_size=2), st.none()),
     "physics.viscosity": st.one_of(NOT_A_NUMBER, NEGATIVE, NAN_INF),
     "physics.gravity": st.one_of(NOT_A_NUMBER, NEGATIVE, NAN_INF),
     "physics.viscosity_kind": st.text(max_size=10).filter(

@@ -143,6 +143,23 @@ def test_variable_dt_lands_on_t_end_snapshots_on_crossings_and_resumes(tmp_path)
     assert _max_difference(a.dataset(), b.dataset()) == 0.0
 
 
+def test_adaptive_time_step_run_resumes_bit_identically(tmp_path):
+    """time.adaptive: the step is chosen from the state before every step (CFL, viscous
+    and body-force limits); a resume chooses the same steps."""
+    cfg = _vortex(**{"time.adaptive": True, "time.dt": 0.2, "time.t_end": 1.0,
+                     "time.output_every": 0.25, "checkpoint.every_steps": 4})
+    out = tmp_path / "adaptive.nc"
+    a = Simulation(cfg)
+    assert a.run(progress=False, output=out).status == "ok"
+    assert a.state.t == pytest.approx(1.0, abs=1e-15)
+    dts = np.asarray(a.records["dt"][1:-1])
+    assert dts.max() < 0.2 and np.ptp(dts) > 0  # the CFL limit, varying with max|v|
+    b = Simulation(cfg)
+    b.restore(previous_path(checkpoint_path(out)))
+    b.run(progress=False)
+    assert _max_difference(a.dataset(), b.dataset()) == 0.0
+
+
 def test_stateful_scene_diagnostics_continue_after_resume(tmp_path):
     cfg = C.resolve({"scene": {"name": "helpers_scenes:StatefulDiagnostics"}},
                     {"checkpoint.every_steps": 4})
