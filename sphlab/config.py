@@ -85,7 +85,7 @@ class PhysicsCfg(_Strict):
 
 class NumericsCfg(_Strict):
     divergence_weight: Literal["volume", "mass"] = "volume"
-    pressure_gradient: Literal["difference", "symmetric"] = "difference"
+    pressure_gradient: Literal["harmonic", "difference", "symmetric"] = "harmonic"
     ghost_velocity: Literal["wall", "mirror"] = "wall"
     boundary_layer: float = Field(0.0, ge=0.0, description="Dirichlet layer (units of dx)")
     viscosity_eta: float = Field(0.01, ge=0.0, description="eta^2 = viscosity_eta h^2")

@@ -30,6 +30,16 @@ def gradient(pairs: Pairs, q_all: np.ndarray, V_all: np.ndarray) -> np.ndarray:
     return pairs.sum_i((V_all[pairs.j] * q_ji)[:, None] * pairs.grad_W)
 
 
+def gradient_harmonic(pairs: Pairs, p_all: np.ndarray, V_all: np.ndarray,
+                      rho_all: np.ndarray) -> np.ndarray:
+    """(1/rho grad p)_i = sum_j V_j 2/(rho_i + rho_j) (p_j - p_i) grad_W: the pressure
+    gradient consistent with the harmonic density mean of the PPE (equal to the difference
+    form divided by rho_i in one fluid)."""
+    i, j = pairs.i, pairs.j
+    c = V_all[j] * 2.0 / (rho_all[i] + rho_all[j]) * (p_all[j] - p_all[i])
+    return pairs.sum_i(c[:, None] * pairs.grad_W)
+
+
 def gradient_symmetric(pairs: Pairs, p_all: np.ndarray, m_all: np.ndarray,
                        rho_all: np.ndarray) -> np.ndarray:
     """Momentum-conserving (1/rho grad p)_i = sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) grad_W."""
@@ -96,10 +106,14 @@ def divergence_pairs(plist: PairList, v_xy: tuple[np.ndarray, np.ndarray],
 
 
 def gradient_pairs(plist: PairList, q: np.ndarray, V: np.ndarray,
-                   uniform: bool = False) -> np.ndarray:
-    """Difference gradient (grad q)_i = sum_j V_j (q_j - q_i) grad_W, shape (N, 2);
-    q and V per fluid particle (images carry their source's value)."""
+                   uniform: bool = False, pair_weight: np.ndarray | None = None
+                   ) -> np.ndarray:
+    """Difference gradient (grad q)_i = sum_j V_j c_ij (q_j - q_i) grad_W, shape (N, 2);
+    q and V per fluid particle (images carry their source's value); c_ij = 1 unless a
+    symmetric ``pair_weight`` is given (e.g. 2/(rho_i + rho_j))."""
     dq = plist.at_b(q) - plist.at_a(q)
+    if pair_weight is not None:
+        dq = dq * pair_weight
     n_ff = plist.n_ff
     out = np.empty((plist.n_fluid, 2))
     if uniform:

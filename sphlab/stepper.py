@@ -58,7 +58,7 @@ class Numerics:
     """Discretisation choices that are not plugins (see the README for each)."""
 
     divergence_weight: str = "volume"  # volume: m_j/rho_j; mass: m_j (chapter's literal)
-    pressure_gradient: str = "difference"  # difference | symmetric
+    pressure_gradient: str = "harmonic"  # harmonic | difference | symmetric
     ghost_velocity: str = "wall"  # wall (chapter) | mirror (2 v_wall - v_j)
     boundary_layer: float = 0.0  # Dirichlet ramp thickness in units of dx; 0 = off
     viscosity_eta: float = 0.01  # eta^2 = viscosity_eta * h^2 in the Morris term
@@ -213,6 +213,9 @@ class ISPHStepper:
         if self.num.pressure_gradient == "symmetric":
             return op.gradient_symmetric(pairs, p_all, self._all(pairs, self.m),
                                          self._all(pairs, self.rho))
+        if self.num.pressure_gradient == "harmonic" and not self.uniform:
+            return op.gradient_harmonic(pairs, p_all, self._all(pairs, self.V),
+                                        self._all(pairs, self.rho))
         return op.gradient(pairs, p_all, self._all(pairs, self.V)) / self.rho[:, None]
 
     def boundary_layer(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -373,6 +376,9 @@ class ISPHStepper:
         # 6. projection
         if self.num.pressure_gradient == "symmetric":
             acc_p = op.gradient_symmetric_pairs(pl, p, self.m, self.rho)
+        elif self.num.pressure_gradient == "harmonic" and not uni:
+            c_ab = 2.0 / (pl.at_a(self.rho) + pl.at_b(self.rho))
+            acc_p = op.gradient_pairs(pl, p, self.V, pair_weight=c_ab)
         else:
             acc_p = op.gradient_pairs(pl, p, self.V, uniform=uni) / self.rho[:, None]
         v_new = v_star - dt * acc_p

@@ -244,14 +244,13 @@ def test_density_jump_stepper_keeps_a_stratified_fluid_at_rest(ratio, path):
     assert _at_rest(ratio, path) <= 3e-3
 
 
-@pytest.mark.xfail(strict=True, reason="the difference pressure gradient (1/rho_i) sum_j V_j "
-                   "(p_j - p_i) grad_W is not consistent with the harmonic-mean Laplacian "
-                   "across a large jump: at ratio 100 the fluid reaches 1.4 after 3 steps, "
-                   "at 1000 about 800 (the run's CFL check stops it). A pair-harmonic "
-                   "gradient sum_j V_j 2/(rho_i + rho_j) (p_j - p_i) grad_W keeps it at "
-                   "2.2e-3 (see the report of issue 5)")
 @pytest.mark.parametrize("path", PATHS)
 def test_density_jump_1000_stepper_keeps_a_stratified_fluid_at_rest(path):
+    """Ratios 100 and 1000 stay at rest with the default pressure gradient, the pair
+    harmonic sum_j V_j 2/(rho_i + rho_j) (p_j - p_i) grad_W consistent with the PPE's
+    harmonic density mean; the difference form (1/rho_i) sum_j V_j (p_j - p_i) grad_W is
+    not (at ratio 100 it reached 1.4 after 3 steps, at 1000 about 800)."""
+    assert _at_rest(100.0, path) <= 3e-3
     assert _at_rest(1000.0, path) <= 3e-3
 
 
