@@ -157,8 +157,12 @@ def to_dataset(rows: list[dict]) -> xr.Dataset:
 
 
 def merge(old: xr.Dataset | None, new: xr.Dataset) -> xr.Dataset:
+    """Rows of ``old`` whose case is not in ``new``, then ``new``."""
     if old is None:
         return new
+    old = old.copy()
+    for var in old.variables.values():
+        var.encoding = {}  # a loaded file's fixed string width would truncate new names
     keep = [c for c in old["case"].values if c not in set(new["case"].values)]
     if not keep:
         return new

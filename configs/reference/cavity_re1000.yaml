@@ -11,7 +11,10 @@ scene:
 particles: {n: 1600}
 time: {dt: 0.002, t_end: 60.0, output_every: 5.0, record_every: 10}
 physics: {viscosity: 0.001, gravity: 0.0}
-numerics: {ghost_velocity: mirror}
+# Ghost velocity = wall velocity (the chapter's choice) here, unlike Re = 100: with mirrored
+# ghosts (2 v_wall - v; a lid-corner image then carries v + 2U) the 40^2 run diverged at
+# t = 6.9 (particles crossed a wall next to the lid corners); with wall ghosts it runs on.
+numerics: {ghost_velocity: wall}
 kernel: {name: cubic_spline, h_ratio: 1.3}
 laplacian: {name: cleary_monaghan}
 solver: {name: pyamg_cg, rtol: 1.0e-8}
