@@ -41,7 +41,8 @@ TIME_VARS: dict[str, tuple[str, str]] = {
     "kinetic_energy": ("J m-1", "total kinetic energy sum m v^2 / 2 (per unit depth)"),
     "divergence_before": ("s-1", "RMS SPH velocity divergence of v* (before projection)"),
     "divergence_after": ("s-1", "RMS SPH velocity divergence of v^{t+1} (after projection)"),
-    "density_error": ("1", "max over particles of |rho_summation / rho_0 - 1|"),
+    "density_error": ("1", "max over particles of |rho_summation / rho_0 - 1|, phase-aware: "
+                      "|sum_j (m_j / rho_j) W_ij - 1|"),
     "solver_iterations": ("1", "iterations of the pressure solve"),
     "solver_residual": ("1", "final relative residual of the pressure solve"),
     "solver_seconds": ("s", "wall time of the pressure solve"),
@@ -408,9 +409,9 @@ class Simulation:
         if pairs is None:
             return []
         try:
-            rho_sum = op.summation_density(pairs, pairs.images.scalar(self.setup.m),
-                                           self.stepper.W0)
-            err = np.abs(rho_sum / self.setup.rho - 1.0)
+            V = self.setup.m / self.setup.rho
+            err = np.abs(op.summation_density(pairs, pairs.images.scalar(V),
+                                              self.stepper.W0) - 1.0)
         except Exception:  # a stepper without these internals: no list, still stopped
             return []
         idx = np.flatnonzero(err > threshold)

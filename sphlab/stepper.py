@@ -390,8 +390,9 @@ class ISPHStepper:
         rep.divergence_before = op.rms(div_star)
         rep.divergence_after = op.rms(op.divergence_pairs(
             pl, op.velocity_components(pl, v_new), w_div, uniform=uni))
-        rho_sum = op.summation_density_pairs(pl, self.m, self.W0, uniform=uni)
-        rep.density_error = float(np.max(np.abs(rho_sum / self.rho - 1.0)))
+        # phase-aware: rho_i sum_j V_j W_ij / rho_i - 1 (= rho_summation/rho_0 - 1 in one fluid)
+        vol_sum = op.summation_density_pairs(pl, self.V, self.W0, uniform=uni)
+        rep.density_error = float(np.max(np.abs(vol_sum - 1.0)))
         rep.operator_seconds += time.perf_counter() - t0
 
         self._last_from_plist = True
@@ -451,8 +452,8 @@ class ISPHStepper:
         # diagnostics on the same pairs
         rep.divergence_before = op.rms(div_star)
         rep.divergence_after = op.rms(self.divergence(pairs, v_new))
-        rho_sum = op.summation_density(pairs, self._all(pairs, self.m), self.W0)
-        rep.density_error = float(np.max(np.abs(rho_sum / self.rho - 1.0)))
+        vol_sum = op.summation_density(pairs, self._all(pairs, self.V), self.W0)
+        rep.density_error = float(np.max(np.abs(vol_sum - 1.0)))
         rep.operator_seconds += time.perf_counter() - t0
 
         self.last_pairs = pairs
