@@ -287,7 +287,7 @@ class PairList:
 
     #: attributes of one search, and of one update (released before the next search)
     _PER_BUILD = ("a", "b", "src_b", "S_a", "S_b", "indptr", "indices", "slot_a", "slot_b",
-                  "slot_diag", "sign", "shift")
+                  "slot_diag", "sign", "shift", "_dir")
     _PER_STEP = ("x_all", "dx", "dy", "r2", "inside", "r", "W", "F", "gx", "gy")
 
     # ------------------------------------------------------------- search
@@ -463,21 +463,35 @@ class PairList:
     def directed(self) -> Pairs:
         """The directed :class:`Pairs` within r_c (fluid-fluid both ways, fluid-image
         once), sorted by i, the form :func:`build_pairs` returns."""
-        n_ff = self.n_ff
-        ff = np.flatnonzero(self.inside[:n_ff])
-        fi = n_ff + np.flatnonzero(self.inside[n_ff:])
-        a, b = self.a, self.b
-        i = np.concatenate([a[ff], b[ff], a[fi]]).astype(np.intp)
-        j = np.concatenate([b[ff], a[ff], b[fi]]).astype(np.intp)
-        sel = np.concatenate([ff, ff, fi])
-        sgn = np.concatenate([np.ones(len(ff)), -np.ones(len(ff)), np.ones(len(fi))])
-        order = np.argsort(i, kind="stable")
-        i, j, sel, sgn = i[order], j[order], sel[order], sgn[order]
-        r_ij = np.column_stack([self.dx[sel] * sgn, self.dy[sel] * sgn])
-        F = self.F[sel]
-        return Pairs(i=i, j=j, r_ij=r_ij, r=self.r[sel], W=self.W[sel],
-                     grad_W=r_ij * F[:, None], F=F, h=self.h, images=self._images_at(),
+        i, j, sel, rev = self._directed_index()
+        keep = np.flatnonzero(np.take(self.inside, sel))
+        i, j, sel = np.take(i, keep), np.take(j, keep), np.take(sel, keep)
+        sgn = 1.0 - 2.0 * np.take(rev, keep)
+        r_ij = np.empty((len(sel), 2))
+        r_ij[:, 0] = np.take(self.dx, sel) * sgn
+        r_ij[:, 1] = np.take(self.dy, sel) * sgn
+        F = np.take(self.F, sel)
+        grad_W = np.empty_like(r_ij)
+        grad_W[:, 0] = np.take(self.gx, sel) * sgn
+        grad_W[:, 1] = np.take(self.gy, sel) * sgn
+        return Pairs(i=i, j=j, r_ij=r_ij, r=np.take(self.r, sel), W=np.take(self.W, sel),
+                     grad_W=grad_W, F=F, h=self.h, images=self._images_at(),
                      kernel=self.kernel)
+
+    def _directed_index(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The directed candidates sorted by i, built once per search when first asked
+        for: (i, j, index of the undirected pair, whether it is the reverse end)."""
+        if getattr(self, "_dir", None) is None:
+            n_ff, P = self.n_ff, self.n_pairs
+            a, b = self.a, self.b
+            i = np.concatenate([a[:n_ff], b[:n_ff], a[n_ff:]])
+            order = np.argsort(i, kind="stable")
+            j = np.concatenate([b[:n_ff], a[:n_ff], b[n_ff:]])[order]
+            sel = np.concatenate([np.arange(n_ff), np.arange(n_ff), np.arange(n_ff, P)])
+            rev = np.zeros(len(i))
+            rev[n_ff:2 * n_ff] = 1.0
+            self._dir = (i[order], j, sel[order], rev[order])
+        return self._dir
 
     def _images_at(self) -> Images:
         """The images with their positions at the last update."""
