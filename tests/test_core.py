@@ -144,3 +144,21 @@ def test_corner_reversal_diagnostic_on_a_hand_made_field():
     mid, corner = corner_reversal(x, v)
     assert mid == pytest.approx(-2.0)
     assert corner == pytest.approx(3.0)
+
+
+@pytest.mark.slow
+def test_spindown_develops_a_secondary_corner_vortex():
+    """The flow along the bottom wall reverses direction next to the lower-right corner
+    (Fig. 7.5): 2,500 particles, dt = 0.004, t = 8 s (about 1-2 minutes on two cores; at
+    the chapter's 14,273 particles the reversal is there from t = 6 s and the vortex is
+    centred near (0.955, 0.055) at t = 10 s). Slow: the CI-sized quick run (1,600
+    particles, 3 s) is too short and too coarse for the vortex to form."""
+    sim = Simulation(resolve({"scene": {"name": "vortex_spindown"}},
+                             {"particles.n": 2500, "time.dt": 0.004, "time.t_end": 8.0,
+                              "time.output_every": 1.0, "shifting.method": "fickian"}))
+    assert sim.run(progress=False).status == "ok"
+    s = sim.snapshots[-1]
+    mid, corner = corner_reversal(np.column_stack([s["x"], s["y"]]),
+                                  np.column_stack([s["u"], s["v"]]), band=0.02)
+    assert mid < -0.01  # the main clockwise vortex drives u < 0 along the bottom
+    assert corner > 0.0  # ... and the secondary vortex turns it around near the corner
