@@ -28,7 +28,7 @@ __all__ = [
 ]
 
 
-class Plugin(ABC):
+class Plugin(ABC):  # noqa: B024 (a base for the four ABCs below)
     """Common base: metadata, and parameters introspected from ``__init__``.
 
     Subclasses store every constructor argument under an attribute of the same name

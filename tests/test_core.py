@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sphlab_plugins.scenes.vortex import VortexSpindown, corner_reversal
 
 from sphlab import registry
 from sphlab.config import resolve
@@ -11,7 +12,6 @@ from sphlab.interfaces import SceneSetup, Side
 from sphlab.placement import lattice
 from sphlab.simulation import Simulation
 from sphlab.stepper import ISPHStepper, Numerics, State
-from sphlab_plugins.scenes.vortex import VortexSpindown, corner_reversal
 
 
 def _box_setup(n: int, kind: str, jitter: float = 0.0, seed: int = 0) -> SceneSetup:
