@@ -70,7 +70,10 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--solver", default="", help="e.g. name=pyamg_rs (solver.* overrides)")
     a = ap.parse_args()
-    solver = dict(kv.split("=", 1) for kv in a.solver.split(",") if kv) or None
+    import yaml
+
+    solver = {k: yaml.safe_load(v) for k, v in
+              (kv.split("=", 1) for kv in a.solver.split(",") if kv)} or None
     rows = {}
     for name, (cfgfile, over) in CASES.items():
         rows[name] = r = measure(cfgfile, over, a.steps, a.warmup, solver)
@@ -102,7 +105,8 @@ def main() -> None:
                "solver_override": str(solver), "machine": f"{os.cpu_count()} CPUs"})
     for k in ("mean_wall", "median_wall", "mean_cpu"):
         ds[k].attrs["units"] = "s"
-    out = ROOT / "benchmarks" / "results" / "study_estimate.nc"
+    tag = "" if not solver else "_" + "_".join(f"{k}{v}" for k, v in solver.items())
+    out = ROOT / "benchmarks" / "results" / f"study_estimate{tag}.nc"
     out.parent.mkdir(exist_ok=True)
     tmp = out.with_suffix(".nc.tmp")
     ds.to_netcdf(tmp)
