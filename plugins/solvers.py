@@ -671,8 +671,8 @@ class PyAMGCG(_AMGSolver):
     ``symmetric`` or ``forward_backward`` smoothing. ``hierarchy_drop = theta`` builds the
     hierarchy from K with the off-diagonal entries below theta sqrt(max_i max_j) lumped
     onto the diagonal (row sums kept): for SPH matrices the outer neighbours carry a few
-    per cent of a row, and dropping them (theta = 0.1) cut the solve time by about a
-    quarter on the spin-down (CG still solves K itself; docs/performance.md). A solve
+    per cent of a row, and dropping them (theta = 0.1) cut the solve time by about 40 %
+    on the spin-down (CG still solves K itself; docs/performance.md). A solve
     that fails with a filtered hierarchy is redone with one of K itself. With a null
     space, the hierarchy is built with ``B = nullspace``.
     """
