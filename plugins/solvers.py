@@ -710,7 +710,7 @@ class PyAMGCG(_AMGSolver):
         return _krylov("cg", A, b, x0, rtol, maxiter, M)
 
 
-class PyAMGSA(_AMGSolver):
+class PyAMGSA(PyAMGCG):
     """Smoothed-aggregation AMG (pyamg) used stand-alone: V-cycles, no Krylov acceleration.
 
     ``rebuild_every`` as for :class:`PyAMGCG`; with a stale hierarchy the cycles are
@@ -719,28 +719,8 @@ class PyAMGSA(_AMGSolver):
     """
 
     description: ClassVar[str] = "pyamg smoothed-aggregation AMG, stand-alone V-cycles"
-    requires_symmetric: ClassVar[bool] = True
-    iterative: ClassVar[bool] = True
-    _uses_B: ClassVar[bool] = True
 
-    def __init__(self, *, rtol: float = 1e-8, maxiter: int = 500, rebuild_every: int = 1,
-                 rebuild_growth: float = 1.5,
-                 strength: str = "symmetric", smoother: str = "block_gauss_seidel",
-                 sweep: str = "symmetric", max_coarse: int = 10, cycle: str = "V",
-                 hierarchy_drop: float = 0.0) -> None:
-        super().__init__(rtol=rtol, maxiter=maxiter)
-        self.hierarchy_drop = _check_drop(hierarchy_drop)
-        self.rebuild_every = rebuild_every
-        if rebuild_growth < 0:
-            raise ValueError(f"rebuild_growth must be >= 0, got {rebuild_growth}")
-        self.rebuild_growth = rebuild_growth
-        self.strength = strength
-        self.smoother = smoother
-        self.sweep = _check_sweep(sweep)
-        self.max_coarse = max_coarse
-        self.cycle = cycle
-
-    _build = PyAMGCG._build
+    # the constructor, parameters and hierarchy build are PyAMGCG's; only _run differs
 
     def _run(self, A, b, x0, rtol, maxiter, proj):
         return self._standalone(A, b, x0, rtol, maxiter, proj)
