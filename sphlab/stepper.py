@@ -396,16 +396,7 @@ class ISPHStepper:
         rep.operator_seconds += time.perf_counter() - t0
 
         self._last_from_plist = True
-        if self.num.shifting != "none":
-            from .shifting import shift
-
-            x_new, v_new = shift(self, x_new, v_new, dt)
-
-        state.x, state.v, state.p = x_new, v_new, p
-        state.t += dt
-        state.step += 1
-        rep.step_seconds = time.perf_counter() - t_start
-        return rep
+        return self._finish(state, rep, x_new, v_new, p, dt, t_start)
 
     def _step_reference(self, state: State) -> StepReport:
         """Algorithm 1 on directed pairs searched at every step (the straightforward
@@ -457,11 +448,15 @@ class ISPHStepper:
         rep.operator_seconds += time.perf_counter() - t0
 
         self.last_pairs = pairs
+        return self._finish(state, rep, x_new, v_new, p, dt, t_start)
+
+    def _finish(self, state: State, rep: StepReport, x_new: np.ndarray, v_new: np.ndarray,
+                p: np.ndarray, dt: float, t_start: float) -> StepReport:
+        """Shared end of both paths: optional shifting, then commit the new state."""
         if self.num.shifting != "none":
             from .shifting import shift
 
             x_new, v_new = shift(self, x_new, v_new, dt)
-
         state.x, state.v, state.p = x_new, v_new, p
         state.t += dt
         state.step += 1
