@@ -38,8 +38,9 @@ def _bounds(ds: xr.Dataset) -> tuple[float, float, float, float]:
 
 
 def _marker_size(ax, ds: xr.Dataset) -> float:
+    # a marker about as wide as the mean particle spacing (a 3.6 in panel is ~260 pt)
     n = int(ds.sizes.get("particle", 1000))
-    return max(0.3, 4000.0 / n)
+    return max(0.3, 0.9 * 260.0**2 / n)
 
 
 def particle_maps(ds: xr.Dataset, times: Sequence[float], path: Path, field: str = "speed",
