@@ -775,23 +775,24 @@ class PyAMGRugeStuben(_AMGSolver):
 class Direct(_BaseSolver):
     """Sparse direct solve (SuperLU ``splu``).
 
-    With a null space n the bordered system ``[[A, n], [n^T, 0]] [x; lam] = [b; 0]`` is
-    factorised instead (non-singular when null(A) = span(n)); its x is the exact solution
-    orthogonal to n of ``A x = P b``. The diagonal of A is never perturbed. ``setup``
-    already factorises the bordered system with the constant vector when A annihilates
-    constants, so a Neumann solve with ``nullspace=ones`` reuses it. A factorisation is
-    only reused for the very same matrix (same pattern and values). ``refine`` steps of
-    iterative refinement are taken while the residual is above rtol (reported as
-    iterations).
+    With a null space n the system is grounded: the equation and unknown k where |n| is
+    largest are dropped, the remaining matrix (non-singular when null(A) = span(n)) is
+    factorised, and the solution is projected orthogonal to n: the exact solution
+    orthogonal to n of ``A x = P b`` (row k holds by itself, since n^T A = 0). The diagonal
+    of A is never perturbed. ``setup`` already factorises the grounded system when A
+    annihilates constants, so a Neumann solve with ``nullspace=ones`` reuses it. A
+    factorisation is only reused for the very same matrix (same pattern and values).
+    ``refine`` steps of iterative refinement are taken while the residual is above rtol
+    (reported as iterations).
 
     ``symmetric_mode`` (default, for symmetric or nearly symmetric A): minimum-degree
-    ordering of A^T + A, SuperLU SymmetricMode and threshold pivoting 0.01; the bordered
-    system is pre-permuted with the ordering of A alone and its dense border row and
-    column put last (ordering the bordered matrix directly is several times slower).
+    ordering of A^T + A, SuperLU SymmetricMode and threshold pivoting 0.01. (A bordered
+    Lagrange-multiplier system, used before, made SuperLU fill in catastrophically at
+    14k unknowns: 149 s per factorisation against a fraction of a second now.)
     ``symmetric_mode=False``: SuperLU defaults (COLAMD, partial pivoting).
     """
 
-    description: ClassVar[str] = "sparse direct LU (SuperLU); bordered system for a null space"
+    description: ClassVar[str] = "sparse direct LU (SuperLU); grounded system for a null space"
     requires_symmetric: ClassVar[bool] = False
     iterative: ClassVar[bool] = False
 
@@ -802,8 +803,8 @@ class Direct(_BaseSolver):
         self.refine = refine
         self._A: sp.csr_matrix | None = None
         self._lu: Any = None
-        self._lu_n: np.ndarray | None = None  # unit null vector of the bordered factor
-        self._perm: np.ndarray | None = None  # symmetric pre-permutation of the system
+        self._lu_n: np.ndarray | None = None  # unit null vector of the grounded factor
+        self._perm: np.ndarray | None = None  # unknowns kept by the grounding
         self._lu_error: str | None = None
 
     def _splu_kw(self) -> dict[str, Any]:
@@ -830,16 +831,14 @@ class Direct(_BaseSolver):
             if unit is None:
                 self._lu = sla.splu(A.tocsc(), **kw)
                 return
-            d = np.abs(A.diagonal())
-            scale = float(d.max(initial=0.0)) or 1.0
-            nv = (scale * unit).reshape(-1, 1)
-            K = sp.bmat([[A, sp.csr_matrix(nv)], [sp.csr_matrix(nv.T), None]], format="csr")
-            if self.symmetric_mode:
-                p = np.concatenate([self._ordering(A), [A.shape[0]]])
-                K = K[p][:, p]
-                kw["permc_spec"] = "NATURAL"
-                self._perm = p
-            self._lu = sla.splu(K.tocsc(), **kw)
+            # ground the system: drop the equation and unknown k where the null vector is
+            # largest; A without row/column k is non-singular, and row k holds by itself
+            # for a consistent right-hand side (n^T A = 0). No diagonal is changed.
+            k = int(np.argmax(np.abs(unit)))
+            keep = np.ones(A.shape[0], dtype=bool)
+            keep[k] = False
+            self._perm = np.flatnonzero(keep)
+            self._lu = sla.splu(A[keep][:, keep].tocsc(), **kw)
         except RuntimeError as exc:  # exactly singular
             self._lu, self._perm, self._lu_error = None, None, str(exc)
 
@@ -875,12 +874,9 @@ class Direct(_BaseSolver):
         n = r.shape[0]
         if self._lu_n is None:
             return self._lu.solve(r)
-        rhs = np.concatenate([r, [0.0]])
-        if self._perm is None:
-            return self._lu.solve(rhs)[:n]
-        y = np.empty(n + 1)
-        y[self._perm] = self._lu.solve(rhs[self._perm])
-        return y[:n]
+        x = np.zeros(n)
+        x[self._perm] = self._lu.solve(r[self._perm])
+        return x - self._lu_n * (self._lu_n @ x)  # the solution orthogonal to the null space
 
     def _run(self, A, b, x0, rtol, maxiter, proj):
         if self._lu is None:
