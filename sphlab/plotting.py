@@ -43,6 +43,18 @@ def _marker_size(ax, ds: xr.Dataset) -> float:
     return max(0.3, 0.9 * 260.0**2 / n)
 
 
+def _save_panels(fig, axes, used: int, path: Path, title: str = "", fontsize: int = 10,
+                 dpi: int = 110) -> Path:
+    """Blank the unused panels of a grid, add the title, write and close the figure."""
+    for ax in axes.flat[used:]:
+        ax.axis("off")
+    if title:
+        fig.suptitle(title, fontsize=fontsize)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def particle_maps(ds: xr.Dataset, times: Sequence[float], path: Path, field: str = "speed",
                   title: str = "", ncols: int = 3, cmap: str | None = None) -> Path | None:
     """Panels of particles at the snapshots nearest ``times``, coloured by speed or phase."""
@@ -74,15 +86,9 @@ def particle_maps(ds: xr.Dataset, times: Sequence[float], path: Path, field: str
         ax.set_aspect("equal")
         ax.set_title(f"t = {float(ds['snapshot_time'].values[k]):.2f} s", fontsize=9)
         ax.tick_params(labelsize=7)
-    for a in range(len(idx), nrows * ncols):
-        axes.flat[a].axis("off")
     if field == "speed":
         fig.colorbar(sc, ax=axes, shrink=0.8, label="|v| (m/s)")
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save_panels(fig, axes, len(idx), path, title)
 
 
 def grid_velocity(ds: xr.Dataset, k: int, region: tuple[float, float, float, float],
@@ -219,13 +225,7 @@ def time_series_panels(ds: xr.Dataset, names: Sequence[str], path: Path, title: 
         ax.set_xlabel("t (s)", fontsize=7)
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
-    for a in range(len(names), nrows * ncols):
-        axes.flat[a].axis("off")
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save_panels(fig, axes, len(names), path, title)
 
 
 def phase_panels(ds: xr.Dataset, times: Sequence[float], path: Path,
@@ -265,10 +265,4 @@ def phase_panels(ds: xr.Dataset, times: Sequence[float], path: Path,
         ax.set_aspect("equal")
         ax.set_title(f"t = {float(ds['snapshot_time'].values[k]):.2f} s", fontsize=8)
         ax.tick_params(labelsize=6)
-    for a in range(len(idx), nrows * ncols):
-        axes.flat[a].axis("off")
-    if title:
-        fig.suptitle(title, fontsize=9)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
-    return path
+    return _save_panels(fig, axes, len(idx), path, title, fontsize=9, dpi=130)
