@@ -18,6 +18,20 @@ def _q(r: np.ndarray, h: float) -> np.ndarray:
     return np.asarray(r, dtype=float) / h
 
 
+def _pos(a: np.ndarray) -> np.ndarray:
+    """max(a, 0)."""
+    return np.maximum(a, 0.0)
+
+
+def _ipow(a: np.ndarray, k: int) -> np.ndarray:
+    """a**k for a small integer k >= 1 by repeated multiplication (numpy's float power
+    takes the slow pow() path for any exponent but 2: ~10x slower on 10^5 pairs)."""
+    out = a * a if k >= 2 else np.array(a, dtype=float)
+    for _ in range(k - 2):
+        out *= a
+    return out
+
+
 class CubicSpline(Kernel):
     """M4 cubic B-spline."""
 
@@ -33,20 +47,20 @@ class CubicSpline(Kernel):
 
     def W(self, r, h):
         q = _q(r, h)
-        a = np.clip(2.0 - q, 0.0, None)
-        b = np.clip(1.0 - q, 0.0, None)
-        return self._sigma(h) * (0.25 * a**3 - b**3)
+        a = _pos(2.0 - q)
+        b = _pos(1.0 - q)
+        return self._sigma(h) * (0.25 * _ipow(a, 3) - _ipow(b, 3))
 
     def dW_dr(self, r, h):
         q = _q(r, h)
-        a = np.clip(2.0 - q, 0.0, None)
-        b = np.clip(1.0 - q, 0.0, None)
-        return self._sigma(h) / h * (-0.75 * a**2 + 3.0 * b**2)
+        a = _pos(2.0 - q)
+        b = _pos(1.0 - q)
+        return self._sigma(h) / h * (-0.75 * a * a + 3.0 * b * b)
 
     def d2W_dr2(self, r, h):
         q = _q(r, h)
-        a = np.clip(2.0 - q, 0.0, None)
-        b = np.clip(1.0 - q, 0.0, None)
+        a = _pos(2.0 - q)
+        b = _pos(1.0 - q)
         return self._sigma(h) / h**2 * (1.5 * a - 6.0 * b)
 
 
@@ -65,20 +79,21 @@ class QuinticSpline(Kernel):
 
     @staticmethod
     def _terms(q):
-        return (np.clip(3.0 - q, 0.0, None), np.clip(2.0 - q, 0.0, None),
-                np.clip(1.0 - q, 0.0, None))
+        return _pos(3.0 - q), _pos(2.0 - q), _pos(1.0 - q)
 
     def W(self, r, h):
         a, b, c = self._terms(_q(r, h))
-        return self._sigma(h) * (a**5 - 6.0 * b**5 + 15.0 * c**5)
+        return self._sigma(h) * (_ipow(a, 5) - 6.0 * _ipow(b, 5) + 15.0 * _ipow(c, 5))
 
     def dW_dr(self, r, h):
         a, b, c = self._terms(_q(r, h))
-        return self._sigma(h) / h * (-5.0 * a**4 + 30.0 * b**4 - 75.0 * c**4)
+        return self._sigma(h) / h * (-5.0 * _ipow(a, 4) + 30.0 * _ipow(b, 4)
+                                     - 75.0 * _ipow(c, 4))
 
     def d2W_dr2(self, r, h):
         a, b, c = self._terms(_q(r, h))
-        return self._sigma(h) / h**2 * (20.0 * a**3 - 120.0 * b**3 + 300.0 * c**3)
+        return self._sigma(h) / h**2 * (20.0 * _ipow(a, 3) - 120.0 * _ipow(b, 3)
+                                        + 300.0 * _ipow(c, 3))
 
 
 class WendlandC2(Kernel):
@@ -96,18 +111,18 @@ class WendlandC2(Kernel):
 
     def W(self, r, h):
         q = _q(r, h)
-        s = np.clip(1.0 - 0.5 * q, 0.0, None)
-        return self._sigma(h) * s**4 * (2.0 * q + 1.0)
+        s = _pos(1.0 - 0.5 * q)
+        return self._sigma(h) * _ipow(s, 4) * (2.0 * q + 1.0)
 
     def dW_dr(self, r, h):
         q = _q(r, h)
-        s = np.clip(1.0 - 0.5 * q, 0.0, None)
-        return self._sigma(h) / h * (-5.0 * q * s**3)
+        s = _pos(1.0 - 0.5 * q)
+        return self._sigma(h) / h * (-5.0 * q * _ipow(s, 3))
 
     def d2W_dr2(self, r, h):
         q = _q(r, h)
-        s = np.clip(1.0 - 0.5 * q, 0.0, None)
-        return self._sigma(h) / h**2 * (-5.0 * s**3 + 7.5 * q * s**2)
+        s = _pos(1.0 - 0.5 * q)
+        return self._sigma(h) / h**2 * (-5.0 * _ipow(s, 3) + 7.5 * q * s**2)
 
 
 class WendlandC4(Kernel):
@@ -125,18 +140,19 @@ class WendlandC4(Kernel):
 
     def W(self, r, h):
         q = _q(r, h)
-        s = np.clip(1.0 - 0.5 * q, 0.0, None)
-        return self._sigma(h) * s**6 * (35.0 / 12.0 * q * q + 3.0 * q + 1.0)
+        s = _pos(1.0 - 0.5 * q)
+        return self._sigma(h) * _ipow(s, 6) * (35.0 / 12.0 * q * q + 3.0 * q + 1.0)
 
     def dW_dr(self, r, h):
         # d/dq [s^6 (35/12 q^2 + 3 q + 1)] = -(14/3) q (1 + 5q/2) s^5
         q = _q(r, h)
-        s = np.clip(1.0 - 0.5 * q, 0.0, None)
-        return self._sigma(h) / h * (-(14.0 / 3.0) * q * s**5 * (1.0 + 2.5 * q))
+        s = _pos(1.0 - 0.5 * q)
+        return self._sigma(h) / h * (-(14.0 / 3.0) * q * _ipow(s, 5) * (1.0 + 2.5 * q))
 
     def d2W_dr2(self, r, h):
         q = _q(r, h)
-        s = np.clip(1.0 - 0.5 * q, 0.0, None)
+        s = _pos(1.0 - 0.5 * q)
         # d/dq [-(14/3) q (1 + 2.5 q) s^5]
-        g = -(14.0 / 3.0) * ((1.0 + 5.0 * q) * s**5 - 2.5 * q * (1.0 + 2.5 * q) * s**4)
+        s4 = _ipow(s, 4)
+        g = -(14.0 / 3.0) * ((1.0 + 5.0 * q) * s4 * s - 2.5 * q * (1.0 + 2.5 * q) * s4)
         return self._sigma(h) / h**2 * g

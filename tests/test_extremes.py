@@ -79,11 +79,14 @@ def test_near_coincident_pair_geometry(kernel, eps):
     for a in (pairs.W, pairs.F, pairs.grad_W):
         assert np.all(np.isfinite(a))
     d2W0 = float(k.d2W_dr2(np.zeros(1), h)[0])
-    if eps > 0:  # dW/dr cancels to O(q) at small q: rounding error ~ 1e-16 / eps
-        assert np.allclose(pairs.F, d2W0, rtol=1e-3)
+    # dW/dr cancels to O(q) at small q: relative rounding error of F
+    # ~ (a few ulp x the largest term of W', ~500 for the quintic) / (|W''(0)| q)
+    rtol = max(1e-3, 1e-14 / eps) if eps > 0 else 0.0
+    if eps > 0:
+        assert np.allclose(pairs.F, d2W0, rtol=rtol)
     else:
         assert np.all(pairs.F == 0)
-    assert np.all(np.abs(pairs.grad_W) <= abs(d2W0) * pairs.r[:, None] * (1 + 1e-3))
+    assert np.all(np.abs(pairs.grad_W) <= abs(d2W0) * pairs.r[:, None] * (1 + rtol))
 
 
 @pytest.mark.parametrize("laplacian", LAPLACIANS)

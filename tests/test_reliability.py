@@ -362,7 +362,10 @@ def test_in_process_interrupt_is_deferred_to_the_end_of_the_step(tmp_path):
 
 # --------------------------------------------------------------------------- divergence
 def test_huge_dt_is_caught_at_the_first_step_with_exit_code_1(tmp_path, capsys):
-    """dt = 1 s on the 400-particle spin-down: CFL about 2.5 after one step."""
+    """dt = 1 s on the 400-particle spin-down: particles move ~3 dx in the step, the
+    pressure solve does not converge, and the first check to fire is either the CFL
+    number or the particles leaving the box (which one depends on round-off in the
+    unconverged pressure: both are the right diagnosis at step 1)."""
     cfg_file = ROOT / "configs" / "vortex_spindown.yaml"
     out = tmp_path / "big.nc"
     rc = main(["run", str(cfg_file), "-o", str(out), "--quick", "--no-plots",
@@ -371,7 +374,7 @@ def test_huge_dt_is_caught_at_the_first_step_with_exit_code_1(tmp_path, capsys):
     assert rc == 1
     ds = xr.load_dataset(out)
     assert ds.attrs["status"] == "diverged" and ds.attrs["status_step"] == 1
-    assert ds.attrs["status_reason"].startswith("CFL number")
+    assert ds.attrs["status_reason"].startswith(("CFL number", "particles left the domain"))
     assert ds.sizes["involved"] > 0
     assert np.isfinite(ds["u"].values).all()
     assert "particles involved" in capsys.readouterr().out
