@@ -114,6 +114,19 @@ def gradient_pairs(plist: PairList, q: np.ndarray, V: np.ndarray,
     dq = plist.at_b(q) - plist.at_a(q)
     if pair_weight is not None:
         dq = dq * pair_weight
+    return _gradient_of_differences(plist, dq, V, uniform)
+
+
+def gradient_of_points(plist: PairList, q_all: np.ndarray, V: np.ndarray,
+                       uniform: bool = False) -> np.ndarray:
+    """As :func:`gradient_pairs` for a field given at every point (fluid then images),
+    e.g. a velocity component whose ghosts carry the wall velocity, shape (N, 2)."""
+    return _gradient_of_differences(plist, _difference(plist, q_all), V, uniform)
+
+
+def _gradient_of_differences(plist: PairList, dq: np.ndarray, V: np.ndarray,
+                             uniform: bool) -> np.ndarray:
+    """sum_j V_j dq_ij grad_W_ij to both ends of each pair, dq = q_b - q_a per pair."""
     n_ff = plist.n_ff
     out = np.empty((plist.n_fluid, 2))
     if uniform:

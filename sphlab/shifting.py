@@ -10,7 +10,9 @@ expansion, v(x + dr) = v + (dr . grad) v.
 - ``fickian``: dr_i = -D grad C_i with grad C_i = sum_j V_j (1 + R (W_ij/W(dx))^n) grad_W,
   D = A h |v_i| dt, A = 2, R = 0.2, n = 4 (Lind et al. 2012; Skillen et al. 2013 for D).
 
-The pairs of the step (built on the predicted positions) are reused.
+The pairs of the step (built on the predicted positions) are reused: on the fused path
+the undirected pair list itself (each pair once, sums to both ends), on the reference
+path its directed pairs; both give the same shift to round-off.
 """
 
 from __future__ import annotations
@@ -42,27 +44,83 @@ def fickian_displacement(pairs, v: np.ndarray, dt: float, V_all: np.ndarray, dx:
     return -D[:, None] * grad_C
 
 
+def fickian_displacement_pairs(plist, v: np.ndarray, dt: float, V: np.ndarray,
+                               dx: float, A: float = 2.0, R: float = 0.2, n_exp: int = 4,
+                               uniform: bool = False) -> np.ndarray:
+    """:func:`fickian_displacement` on the undirected pair list (V per fluid particle):
+    grad C_a += V_b f_ab grad_W_ab and grad C_b -= V_a f_ab grad_W_ab."""
+    W_dx = float(plist.kernel.W(np.array([dx]), plist.h)[0])
+    w = plist.W / W_dx
+    w *= w
+    f = 1.0 + R * w * w if n_exp == 4 else 1.0 + R * (plist.W / W_dx) ** n_exp
+    grad_C = np.empty((plist.n_fluid, 2))
+    n_ff = plist.n_ff
+    if uniform:
+        for c, g in enumerate((plist.gx, plist.gy)):
+            grad_C[:, c] = V[0] * plist.sum_anti(f * g)
+    else:
+        fb = plist.at_b(V) * f
+        fa = -np.take(V, plist.a[:n_ff]) * f[:n_ff]
+        for c, g in enumerate((plist.gx, plist.gy)):
+            grad_C[:, c] = plist.scatter(fb * g, fa * g[:n_ff])
+    D = A * plist.h * np.sqrt(np.einsum("ij,ij->i", v, v)) * dt
+    return -D[:, None] * grad_C
+
+
+def xu_displacement_pairs(plist, v: np.ndarray, dt: float, C: float = 0.04) -> np.ndarray:
+    """:func:`xu_displacement` on the undirected pair list: with r_ab = x_a - x_b,
+    a moves along +rbar_a^2 r_ab / |r_ab|^3 and b along -rbar_b^2 r_ab / |r_ab|^3."""
+    n_ff = plist.n_ff
+    inside = plist.inside
+    count = np.maximum(plist.sum_sym(inside.astype(float)), 1.0)
+    rbar = plist.sum_sym(np.where(inside, plist.r, 0.0)) / count
+    alpha = float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v), initial=0.0))) * dt
+    r3 = plist.r2 * plist.r
+    inv_r3 = np.divide(1.0, r3, out=np.zeros_like(r3), where=inside & (r3 > 0))
+    ca = np.take(rbar, plist.a) ** 2 * inv_r3
+    cb = -np.take(rbar, plist.b[:n_ff]) ** 2 * inv_r3[:n_ff]
+    out = np.empty((plist.n_fluid, 2))
+    for c, d in enumerate((plist.dx, plist.dy)):
+        out[:, c] = plist.scatter(ca * d, cb * d[:n_ff])
+    return C * alpha * out
+
+
 def shift(stepper, x: np.ndarray, v: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Apply the configured shifting to positions x and velocities v."""
-    pairs = stepper.last_pairs
     method = stepper.num.shifting
     coeff = stepper.num.shifting_coefficient
-    if method == "xu":
-        dr = xu_displacement(pairs, v, dt, C=coeff or 0.04)
-    elif method == "fickian":
-        dr = fickian_displacement(pairs, v, dt, pairs.images.scalar(stepper.V),
-                                  stepper.setup.dx, A=coeff or 2.0)
-    else:
+    if method not in ("xu", "fickian"):
         raise ValueError(f"shifting.method {method!r}; accepted: none, xu, fickian")
+    fused = getattr(stepper, "_last_from_plist", False)
+    if fused:
+        plist, uni = stepper.plist, stepper.uniform
+        if method == "xu":
+            dr = xu_displacement_pairs(plist, v, dt, C=coeff or 0.04)
+        else:
+            dr = fickian_displacement_pairs(plist, v, dt, stepper.V, stepper.setup.dx,
+                                            A=coeff or 2.0, uniform=uni)
+    else:
+        pairs = stepper.last_pairs
+        if method == "xu":
+            dr = xu_displacement(pairs, v, dt, C=coeff or 0.04)
+        else:
+            dr = fickian_displacement(pairs, v, dt, pairs.images.scalar(stepper.V),
+                                      stepper.setup.dx, A=coeff or 2.0)
     # cap the shift at a fraction of the spacing (guards against isolated particles)
     cap = 0.2 * stepper.setup.dx
     norm = np.linalg.norm(dr, axis=1)
     scale = np.where(norm > cap, cap / np.where(norm > 0, norm, 1.0), 1.0)
     dr *= scale[:, None]
-    V_all = pairs.images.scalar(stepper.V)
-    v_all = pairs.images.velocity(v)
-    grad_u = op.gradient(pairs, v_all[:, 0], V_all)
-    grad_v = op.gradient(pairs, v_all[:, 1], V_all)
+    # first-order Taylor correction of the velocity to the shifted position
+    if fused:
+        v_xy = op.velocity_components(plist, v)
+        grad_u = op.gradient_of_points(plist, v_xy[0], stepper.V, uniform=uni)
+        grad_v = op.gradient_of_points(plist, v_xy[1], stepper.V, uniform=uni)
+    else:
+        V_all = pairs.images.scalar(stepper.V)
+        v_all = pairs.images.velocity(v)
+        grad_u = op.gradient(pairs, v_all[:, 0], V_all)
+        grad_v = op.gradient(pairs, v_all[:, 1], V_all)
     v_new = v + np.stack([np.einsum("ij,ij->i", dr, grad_u),
                           np.einsum("ij,ij->i", dr, grad_v)], axis=1)
     x_new, _, _ = stepper.reflect_into_box(x + dr)

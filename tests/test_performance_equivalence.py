@@ -295,3 +295,22 @@ def test_choose_dt_takes_the_smallest_limit():
     state.v[:] = 0.0
     assert st.choose_dt(state, cfl=0.3) == pytest.approx(min(limits["visc"],
                                                              limits["force"]))
+
+
+@pytest.mark.parametrize("method", ["fickian", "xu"])
+@pytest.mark.parametrize("sides,two_phase", [("no_slip", False), ("no_slip", True),
+                                             ("periodic_x", True), ("free_slip", False)])
+def test_shifting_on_the_pair_list_equals_the_directed_pairs(method, sides, two_phase):
+    """The fused path shifts on the undirected pair list; the reference path on directed
+    pairs. One step from a jittered lattice: same positions and velocities to round-off,
+    and the shift itself is far above that round-off."""
+    setup = _setup(900, sides=sides, two_phase=two_phase)
+    states = {}
+    for path, shifting in (("fused", method), ("reference", method), ("fused", "none")):
+        st = _stepper(setup, pair_path=path, shifting=shifting)
+        states[path, shifting] = _run(st, 1)[0]
+    fused, ref, plain = (states["fused", method], states["reference", method],
+                         states["fused", "none"])
+    assert np.abs(fused.x - plain.x).max() > 1e-5  # the shift is ~1e-4 here
+    assert np.abs(fused.x - ref.x).max() <= 1e-14
+    assert _close(fused.v, ref.v, 1e-12)
