@@ -44,6 +44,7 @@ RESULTS = HERE / "results"
 N_CHAPTER = 14273
 PHASES = ("neighbours", "operators", "setup", "solve", "rest")
 VARIANTS = {
+    "pyamg_rs_fb": {"name": "pyamg_rs", "sweep": "forward_backward"},  # configs/*.yaml
     "pyamg_cg": {"name": "pyamg_cg"},
     "pyamg_cg_drop0.1": {"name": "pyamg_cg", "hierarchy_drop": 0.1},
     "pyamg_rs": {"name": "pyamg_rs"},

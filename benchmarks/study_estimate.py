@@ -9,8 +9,9 @@ and boundary layer) a few steps are timed after a warm-up; the mean wall and CPU
 per step (neighbour searches and AMG rebuilds amortised in the mean) times the case's
 step count t_end / dt gives its estimate. The machine is shared, so the CPU-time
 estimate (what the steps cost when they get a core) is printed beside the wall-time
-one. The study's other axes (Laplacians x solvers) and its reference runs multiply the
-one-method total; that product is printed too.
+one. configs/studies/thesis.yaml runs exactly these six cases (`sphlab bench ... --workers
+2` measures the real wall time); thesis_variants.yaml multiplies them by its Laplacian x
+solver axes and adds reference runs.
 
 Results: a table on stdout and benchmarks/results/study_estimate.nc.
 """
@@ -92,8 +93,8 @@ def main() -> None:
     print(f"{'total (one method)':26s} {'':>7s} {sum(r['steps'] for r in rows.values()):>7,d}"
           f" {'':>8s} {'':>7s} {tot_w:6.2f} {tot_c:6.2f}")
     print(f"two cases at a time on the two cores (CPU estimate / 2): {tot_c / 2:.2f} h; "
-          f"configs/studies/thesis.yaml has 3 Laplacians x 2 solvers per problem and "
-          f"reference runs at 2x resolution, so it is several times that")
+          f"configs/studies/thesis_variants.yaml has 3 Laplacians x 2 solvers per "
+          f"problem and reference runs at 2x resolution, so it is several times that")
     import xarray as xr
 
     names = list(rows)

@@ -15,7 +15,7 @@ time: {dt: 0.001, t_end: 6.0, output_every: 0.5}
 physics: {viscosity: 0.0118, gravity: 1.0, viscosity_kind: dynamic}
 kernel: {name: cubic_spline, h_ratio: 1.3}
 laplacian: {name: cleary_monaghan}
-solver: {name: pyamg_cg, rtol: 1.0e-8}
+solver: {name: pyamg_rs, rtol: 1.0e-8, sweep: forward_backward}
 numerics: {boundary_layer: 2.0}
 shifting: {method: fickian}
 checks: {density_error_max: 1.5}

@@ -57,6 +57,16 @@ class CubicSpline(Kernel):
         b = _pos(1.0 - q)
         return self._sigma(h) / h * (-0.75 * a * a + 3.0 * b * b)
 
+    def W_and_dW_dr(self, r, h):
+        if type(self).W is not CubicSpline.W or type(self).dW_dr is not CubicSpline.dW_dr:
+            return super().W_and_dW_dr(r, h)  # a subclass redefined W or dW/dr
+        q = _q(r, h)
+        a = _pos(2.0 - q)
+        b = _pos(1.0 - q)
+        a2, b2 = a * a, b * b
+        sigma = self._sigma(h)
+        return sigma * (0.25 * a2 * a - b2 * b), sigma / h * (-0.75 * a2 + 3.0 * b2)
+
     def d2W_dr2(self, r, h):
         q = _q(r, h)
         a = _pos(2.0 - q)

@@ -86,6 +86,11 @@ class Kernel(Plugin):
     def dW_dr(self, r: np.ndarray, h: float) -> np.ndarray:
         """Radial derivative dW/dr (1/length^3); zero at r = 0."""
 
+    def W_and_dW_dr(self, r: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """(W, dW/dr) together; override to share work between the two (the pair list
+        evaluates both on every candidate pair each step). Must equal the two methods."""
+        return self.W(r, h), self.dW_dr(r, h)
+
     def d2W_dr2(self, r: np.ndarray, h: float) -> np.ndarray:
         """Second radial derivative d2W/dr2 (1/length^4)."""
         raise NotImplementedError(f"{type(self).__name__} has no second derivative")

@@ -413,11 +413,11 @@ class PairList:
         self.r2 = r2 = dx * dx + dy * dy
         self.inside = inside = r2 < self.r_c**2
         self.r = r = np.sqrt(r2)
-        dW = self.kernel.dW_dr(r, self.h)
+        W, dW = self.kernel.W_and_dW_dr(r, self.h)
         F = np.divide(dW, r, out=np.zeros_like(r), where=r > 0)
         F *= inside
         self.F = F
-        W = self.kernel.W(r, self.h)
+        W = np.asarray(W, dtype=float)
         W *= inside
         self.W = W
         self.gx = dx * F

@@ -364,3 +364,16 @@ def test_study_on_a_dask_cluster(tmp_path):
     assert (ds["status"].values == "ok").all()
     assert np.all(np.isfinite(ds["error"].values))
     assert len(list((out / "cases").glob("*.nc"))) == 2
+
+
+@pytest.mark.parametrize("quick", [False, True])
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[1] / "configs"
+                                         / "studies").glob("*.yaml")),
+                         ids=lambda p: p.stem)
+def test_every_shipped_study_resolves(path, quick):
+    """Each study in configs/studies builds its list of validated cases (full and quick)."""
+    from sphlab.study import load_study
+
+    study = load_study(path, quick=quick)
+    assert study.cases
+    assert len({c.case_id for c in study.cases}) == len(study.cases)

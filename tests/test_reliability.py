@@ -396,6 +396,11 @@ def test_each_check_alone_stops_an_unstable_run_and_names_the_particles(check, r
     off (.inf), each check on its own stops it within a few steps and lists the
     particles involved."""
     off = {f"checks.{k}": math.inf for k in CHECKS if k != check}
+    # the blown-up state's density error is 0.7-0.9 from step 1 (which, depends on the
+    # round-off of the unconverged pressure): the density check alone gets a threshold
+    # below that, the others keep their defaults
+    if check == "density_error_max":
+        off["checks.density_error_max"] = 0.5
     sim = Simulation(_vortex(**{"time.dt": 1.0, "time.t_end": 50.0, "solver.maxiter": 100,
                                 **off}))
     st = sim.run(progress=False)

@@ -17,7 +17,7 @@ time: {dt: 0.001, t_end: 10.0, output_every: 0.5}
 physics: {viscosity: 0.0118, gravity: 1.0}
 kernel: {name: cubic_spline, h_ratio: 1.3}
 laplacian: {name: cleary_monaghan}
-solver: {name: pyamg_cg, rtol: 1.0e-8}
+solver: {name: pyamg_rs, rtol: 1.0e-8, sweep: forward_backward}
 # The numerics of the dedicated two-phase scenes (configs/*.yaml, docs/two_phase.md): the
 # chapter's Dirichlet boundary layer, Fickian shifting, a relaxed density check.
 numerics: {boundary_layer: 2.0}

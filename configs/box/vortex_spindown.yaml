@@ -14,5 +14,5 @@ time: {dt: 0.001, t_end: 20.0, output_every: 0.5}
 physics: {viscosity: 0.00118, gravity: 0.0}
 kernel: {name: cubic_spline, h_ratio: 1.3}
 laplacian: {name: cleary_monaghan}
-solver: {name: pyamg_cg, rtol: 1.0e-8}
+solver: {name: pyamg_rs, rtol: 1.0e-8, sweep: forward_backward}
 shifting: {method: fickian}

@@ -17,5 +17,5 @@ physics: {viscosity: 0.001, gravity: 0.0}
 numerics: {ghost_velocity: wall}
 kernel: {name: cubic_spline, h_ratio: 1.3}
 laplacian: {name: cleary_monaghan}
-solver: {name: pyamg_cg, rtol: 1.0e-8}
+solver: {name: pyamg_rs, rtol: 1.0e-8, sweep: forward_backward}
 shifting: {method: fickian, coefficient: 10.0}

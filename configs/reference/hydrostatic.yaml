@@ -12,7 +12,7 @@ time: {dt: 0.002, t_end: 2.0, output_every: 0.25}
 physics: {viscosity: 0.01, gravity: 1.0}
 kernel: {name: cubic_spline, h_ratio: 1.3}
 laplacian: {name: cleary_monaghan}
-solver: {name: pyamg_cg, rtol: 1.0e-8}
+solver: {name: pyamg_rs, rtol: 1.0e-8, sweep: forward_backward}
 # Measured at 20^2-30^2 (docs/reference_cases.md): without shifting the spurious velocities
 # grow until the run diverges (t ~ 1.5, either ghost velocity); with the chapter's ghost
 # velocity (= wall velocity) they keep growing even with shifting; mirrored ghosts

@@ -16,4 +16,4 @@ physics: {viscosity: 0.1, gravity: 0.0}
 numerics: {ghost_velocity: mirror}
 kernel: {name: cubic_spline, h_ratio: 1.3}
 laplacian: {name: cleary_monaghan}
-solver: {name: pyamg_cg, rtol: 1.0e-8}
+solver: {name: pyamg_rs, rtol: 1.0e-8, sweep: forward_backward}

@@ -13,7 +13,7 @@ time: {dt: 0.001, t_end: 2.0, output_every: 0.25}
 physics: {viscosity: 0.01, gravity: 0.0}
 kernel: {name: cubic_spline, h_ratio: 1.3}
 laplacian: {name: cleary_monaghan}
-solver: {name: pyamg_cg, rtol: 1.0e-8}
+solver: {name: pyamg_rs, rtol: 1.0e-8, sweep: forward_backward}
 # Without strong shifting the lattice, stretched at the hyperbolic stagnation points, goes
 # unstable by t ~ 0.1 (L1 error > 10 %); the Skillen et al. coefficient A = 2 is too weak
 # here, A = 10 keeps the error below 1 % (docs/reference_cases.md).

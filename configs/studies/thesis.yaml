@@ -1,38 +1,27 @@
-# The chapter's four problems at the chapter's parameters (Section 7.2): spin-down at both
-# viscosities, Rayleigh-Taylor with both perturbations, the rising drop and the tilted
-# Kelvin-Helmholtz tank, with the chapter's method (cleary_monaghan Laplacian, CG) against
-# its alternatives. Each problem is measured against a high-resolution reference run of
-# itself through its scene's reference_variables (spin-down: max_speed; two-phase scenes:
-# their tip heights, centroid, layer velocity difference, ...).
-#   sphlab bench configs/studies/thesis.yaml --quick    # each problem's --quick, shorter
-#   sphlab bench configs/studies/thesis.yaml            # the chapter's resolutions: days
+# The whole chapter: its four problems at its parameters (Section 7.2), once each with the
+# chapter's method as configured in configs/*.yaml (cleary_monaghan Laplacian, AMG-CG to
+# rtol 1e-8, dt = 0.001, the chapter's particle counts): spin-down at both viscosities
+# (20 s), Rayleigh-Taylor with both perturbations (6 s), the rising drop (10 s) and the
+# tilted Kelvin-Helmholtz tank (14 s). No reference runs: these are the runs the chapter
+# shows; configs/studies/thesis_variants.yaml compares Laplacians and solvers on them.
+#   sphlab bench configs/studies/thesis.yaml --workers 2 -o out/thesis   # about 1 h, 2 cores
+#   sphlab bench configs/studies/thesis.yaml --quick                     # minutes
 name: thesis
 description: >-
-  Chapter 7's four problems at its parameters, with the chapter's Laplacian and solver
-  against the alternatives.
+  Chapter 7's four problems (six configurations) at its parameters, the chapter's method.
 problems:
+  # the longest first, so that two workers finish together
+  kelvin_helmholtz: ../kelvin_helmholtz.yaml
   spindown: ../vortex_spindown.yaml
   spindown_viscous: ../vortex_spindown_viscous.yaml
   rayleigh_taylor: ../rayleigh_taylor.yaml
   rayleigh_taylor_long_wave: ../rayleigh_taylor_long_wave.yaml
   rising_drop: ../rising_drop.yaml
-  kelvin_helmholtz: ../kelvin_helmholtz.yaml
-axes:
-  laplacian.name: [cleary_monaghan, arithmetic_mean, morris]
-  solver:
-    key: solver
-    values:
-      - {name: pyamg_cg, rtol: 1.0e-8}
-      - {name: cg_ilu, rtol: 1.0e-8}
 reference:
-  scale: 2
+  use: none
 limits:
-  case_seconds: 172800
+  case_seconds: 14400
 quick:
   # every problem at its own --quick (the scene's reduced N and dt), 1 s of flow
   set: {time.t_end: 1.0, time.output_every: 0.5}
-  axes:
-    laplacian: [cleary_monaghan, morris]
-    solver: [pyamg_cg]
-  reference: {scale: 4}
-  limits: {case_seconds: 900, reference_seconds: 3600}
+  limits: {case_seconds: 900}

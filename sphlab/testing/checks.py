@@ -270,6 +270,21 @@ def _kernel_compact_support(kernel: Kernel, case: dict) -> list[Item]:
             Item("non-finite or W(0) <= 0 inside", bad_inside, 0.0)]
 
 
+def _kernel_fused_values(kernel: Kernel, case: dict) -> list[Item]:
+    """W_and_dW_dr (what the pair list calls) equals W and dW_dr, relative to their
+    maxima, on radii inside and outside the support."""
+    h = float(case["h"])
+    r = kernel.radius(h) * np.linspace(0.0, 1.5, 301)
+    W, dW = (np.asarray(a, dtype=float) for a in kernel.W_and_dW_dr(r, h))
+    W_ref, dW_ref = _W(kernel, r, h), np.asarray(kernel.dW_dr(r, h), dtype=float)
+    if W.shape != r.shape or dW.shape != r.shape:
+        return [Item("W_and_dW_dr returns arrays of the shape of r", 1.0, 0.0)]
+    dev = max(float(np.max(np.abs(W - W_ref))) / max(float(np.max(np.abs(W_ref))), 1e-300),
+              float(np.max(np.abs(dW - dW_ref))) / max(float(np.max(np.abs(dW_ref))),
+                                                       1e-300))
+    return [Item("max relative |W_and_dW_dr - (W, dW_dr)|", dev, 1e-12)]
+
+
 def _kernel_radial_symmetry(kernel: Kernel, case: tuple[float, int]) -> list[Item]:
     """grad_W is radial and rotation-covariant: grad_W(R r) = R grad_W(r),
     grad_W(-r) = -grad_W(r), grad_W = dW/dr r_ij / |r_ij| (relative to max |dW/dr|)."""
@@ -357,6 +372,8 @@ KERNEL_CHECKS: tuple[Check, ...] = (
           examples=({"h": 1.0},), budget=0.5, doc=_kernel_unit_integral.__doc__),
     Check("kernel_compact_support", "kernels", _kernel_compact_support, _h_cases,
           examples=({"h": 1.0},), budget=0.5, doc=_kernel_compact_support.__doc__),
+    Check("kernel_fused_values", "kernels", _kernel_fused_values, _h_cases,
+          examples=({"h": 1.0},), budget=0.5, doc=_kernel_fused_values.__doc__),
     Check("kernel_radial_symmetry", "kernels", _kernel_radial_symmetry,
           st.fixed_dictionaries({"h": _h_values, "seed": st.integers(0, 2**31 - 1)}),
           examples=({"h": 1.0, "seed": 0},), budget=0.5,
