@@ -235,11 +235,13 @@ def parse_set(items: list[str] | None) -> dict[str, Any]:
     return out
 
 
-def load_yaml(path: str | Path) -> dict:
-    """Read a YAML mapping with the safe loader."""
+def load_yaml(path: str | Path, kind: str = "configuration",
+              require_mapping: bool = True) -> Any:
+    """Read a YAML file with the safe loader (a mapping unless ``require_mapping`` is
+    False: the caller then checks the shape itself); ``kind`` names the file in errors."""
     p = Path(path)
     if not p.is_file():
-        raise ConfigError(f"configuration file {str(p)!r} does not exist")
+        raise ConfigError(f"{kind} file {str(p)!r} does not exist")
     try:
         data = yaml.safe_load(p.read_text())
     except yaml.YAMLError as exc:
@@ -250,6 +252,8 @@ def load_yaml(path: str | Path) -> dict:
         raise ConfigError(f"{p}: YAML nested too deeply to be a configuration") from None
     except OSError as exc:
         raise ConfigError(f"{p}: cannot be read: {exc.strerror or exc}") from None
+    if not require_mapping:
+        return data
     if data is None:
         data = {}
     if not isinstance(data, dict):

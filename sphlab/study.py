@@ -19,8 +19,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from . import config as C
 
 __all__ = ["Axis", "Problem", "Case", "Study", "load_study", "parse_study"]
@@ -543,12 +541,5 @@ def parse_study(spec: Any, path: str | Path = "<study>", quick: bool = False,
 def load_study(path: str | Path, quick: bool = False) -> Study:
     """Read and validate a study YAML file."""
     p = Path(path)
-    if not p.is_file():
-        raise _err(f"study file {str(p)!r} does not exist")
-    try:
-        spec = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        raise _err(f"{p}: not valid YAML: {exc}") from None
-    except UnicodeDecodeError:
-        raise _err(f"{p}: not a text file") from None
+    spec = C.load_yaml(p, kind="study", require_mapping=False)
     return parse_study(spec, p, quick=quick)
