@@ -142,10 +142,10 @@ def vectors_and_streamlines(ds: xr.Dataset, t: float, path: Path,
     if show_phase:
         ph = ds["phase"].values[k]
         light = inside & (ph == 0)
-        # the light phase as white discs about half the spacing wide: visible over the
-        # speed map and the streamlines without hiding them
-        a2.scatter(x[light], y[light], s=max(1.5, 0.3 * _marker_size(a2, ds)), c="w",
-                   edgecolors="k", linewidths=0.15, alpha=0.85)
+        # the light phase as white discs about the spacing wide: the drop shows as a
+        # white patch over the speed map, the streamlines around it stay visible
+        a2.scatter(x[light], y[light], s=max(2.0, _marker_size(a2, ds)), c="w",
+                   linewidths=0, alpha=0.8)
     fig.colorbar(m, ax=a2, shrink=0.8, label="|v| (m/s)")
     a2.set_title("(b) streamlines", fontsize=9)
     for ax in (a1, a2):
