@@ -316,6 +316,7 @@ class PairList:
         # free the previous list and geometry first (peak memory at 10^6 particles)
         for k in self._PER_BUILD + self._PER_STEP:
             setattr(self, k, None)
+        self._cache = {}  # pair arrays of constants belong to the previous candidates
         self.images = images = make_images(x, self.bounds, self.sides, r_s,
                                            self.ghost_velocity)
         ab = cKDTree(images.x).query_pairs(r_s, output_type="ndarray")
@@ -445,10 +446,41 @@ class PairList:
 
     def at_b(self, q: np.ndarray) -> np.ndarray:
         """A per-particle scalar at the b end (images carry their source's value)."""
-        return np.take(q, self.src_b)
+        return self.cached("b", lambda: np.take(q, self.src_b), q)
 
     def at_a(self, q: np.ndarray) -> np.ndarray:
-        return np.take(q, self.a)
+        """A per-particle scalar at the a end."""
+        return self.cached("a", lambda: np.take(q, self.a), q)
+
+    def at_a_ff(self, q: np.ndarray) -> np.ndarray:
+        """A per-particle scalar at the a end of the fluid-fluid pairs."""
+        return self.cached("a_ff", lambda: np.take(q, self.a[:self.n_ff]), q)
+
+    # ------------------------------------------------------------- constants
+    def set_constants(self, *arrays: np.ndarray) -> None:
+        """Declare per-particle arrays that never change (masses, densities, viscosities,
+        volumes, by identity): what is gathered or computed from them over the pairs is
+        kept until the next search (read-only) instead of being redone every step."""
+        self._constants = {id(q): q for q in arrays}
+        self._cache = {}
+
+    def is_constant(self, q: np.ndarray) -> bool:
+        constants = getattr(self, "_constants", None)
+        return bool(constants) and constants.get(id(q)) is q
+
+    def cached(self, key: str, make, *depends: np.ndarray) -> np.ndarray:
+        """``make()``, kept until the next search when every array it ``depends`` on is
+        a declared constant (computed afresh otherwise)."""
+        if not depends or not all(self.is_constant(q) for q in depends):
+            return make()
+        k = (key, *(id(q) for q in depends))
+        cache = self.__dict__.setdefault("_cache", {})
+        value = cache.get(k)
+        if value is None:
+            value = np.asarray(make())
+            value.setflags(write=False)
+            cache[k] = value
+        return value
 
     # ------------------------------------------------------------- views
     def views(self) -> tuple[PairView, PairView]:

@@ -102,7 +102,7 @@ def divergence_pairs(plist: PairList, v_xy: tuple[np.ndarray, np.ndarray],
     if uniform:
         return w[0] * plist.sum_sym(d)
     n_ff = plist.n_ff
-    return plist.scatter(plist.at_b(w) * d, np.take(w, plist.a[:n_ff]) * d[:n_ff])
+    return plist.scatter(plist.at_b(w) * d, plist.at_a_ff(w) * d[:n_ff])
 
 
 def gradient_pairs(plist: PairList, q: np.ndarray, V: np.ndarray,
@@ -134,7 +134,7 @@ def _gradient_of_differences(plist: PairList, dq: np.ndarray, V: np.ndarray,
             out[:, c] = V[0] * plist.sum_sym(dq * g)
         return out
     Vb = plist.at_b(V) * dq
-    Va = np.take(V, plist.a[:n_ff]) * dq[:n_ff]
+    Va = plist.at_a_ff(V) * dq[:n_ff]
     for c, g in enumerate((plist.gx, plist.gy)):
         out[:, c] = plist.scatter(Vb * g, Va * g[:n_ff])
     return out
@@ -147,7 +147,7 @@ def gradient_symmetric_pairs(plist: PairList, p: np.ndarray, m: np.ndarray,
     c = plist.at_a(s) + plist.at_b(s)
     n_ff = plist.n_ff
     cb = plist.at_b(m) * c
-    ca = -np.take(m, plist.a[:n_ff]) * c[:n_ff]
+    ca = -plist.at_a_ff(m) * c[:n_ff]
     out = np.empty((plist.n_fluid, 2))
     for k, g in enumerate((plist.gx, plist.gy)):
         out[:, k] = plist.scatter(cb * g, ca * g[:n_ff])
@@ -169,9 +169,10 @@ def morris_viscosity_pairs(plist: PairList, v_xy: tuple[np.ndarray, np.ndarray],
             out[:, c] = plist.sum_anti(-_difference(plist, vc) * f)
         return out
     n_ff = plist.n_ff
-    f *= (plist.at_a(mu) + plist.at_b(mu)) / (plist.at_a(rho) * plist.at_b(rho))
+    f *= plist.cached("morris", lambda: (plist.at_a(mu) + plist.at_b(mu))
+                      / (plist.at_a(rho) * plist.at_b(rho)), mu, rho)
     fb = plist.at_b(m) * f
-    fa = -np.take(m, plist.a[:n_ff]) * f[:n_ff]
+    fa = -plist.at_a_ff(m) * f[:n_ff]
     for c, vc in enumerate(v_xy):
         v_ab = -_difference(plist, vc)
         out[:, c] = plist.scatter(fb * v_ab, fa * v_ab[:n_ff])
@@ -184,8 +185,7 @@ def summation_density_pairs(plist: PairList, m: np.ndarray, W0: float,
     if uniform:
         return m * W0 + m[0] * plist.sum_sym(plist.W)
     n_ff = plist.n_ff
-    return m * W0 + plist.scatter(plist.at_b(m) * plist.W,
-                                  np.take(m, plist.a[:n_ff]) * plist.W[:n_ff])
+    return m * W0 + plist.scatter(plist.at_b(m) * plist.W, plist.at_a_ff(m) * plist.W[:n_ff])
 
 
 def assemble_ppe(plist: PairList, laplacian, m: np.ndarray, rho: np.ndarray,

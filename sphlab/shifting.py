@@ -60,7 +60,7 @@ def fickian_displacement_pairs(plist, v: np.ndarray, dt: float, V: np.ndarray,
             grad_C[:, c] = V[0] * plist.sum_anti(f * g)
     else:
         fb = plist.at_b(V) * f
-        fa = -np.take(V, plist.a[:n_ff]) * f[:n_ff]
+        fa = -plist.at_a_ff(V) * f[:n_ff]
         for c, g in enumerate((plist.gx, plist.gy)):
             grad_C[:, c] = plist.scatter(fb * g, fa * g[:n_ff])
     D = A * plist.h * np.sqrt(np.einsum("ij,ij->i", v, v)) * dt

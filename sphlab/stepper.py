@@ -124,10 +124,14 @@ class ISPHStepper:
         self.dt_max = float(dt)  # the configured step: the cap of choose_dt
         self.h = float(h)
         self.num = numerics or Numerics()
-        self.m = np.asarray(setup.m, dtype=float)
-        self.rho = np.asarray(setup.rho, dtype=float)
-        self.mu = np.asarray(setup.mu, dtype=float)
+        # constant per-particle properties: own read-only copies, so that the pair list
+        # may keep what it gathers from them between neighbour searches
+        self.m = np.array(setup.m, dtype=float)
+        self.rho = np.array(setup.rho, dtype=float)
+        self.mu = np.array(setup.mu, dtype=float)
         self.V = self.m / self.rho
+        for q in (self.m, self.rho, self.mu, self.V):
+            q.setflags(write=False)
         self.gravity = None if setup.gravity is None else np.asarray(setup.gravity, float)
         if self.gravity is not None and not np.any(self.gravity):
             self.gravity = None  # a scene without body force assembles none
@@ -141,6 +145,7 @@ class ISPHStepper:
         self.plist = PairList(setup.bounds, setup.sides, kernel, self.h,
                               skin=self.num.neighbour_skin * self.h,
                               ghost_velocity=self.num.ghost_velocity)
+        self.plist.set_constants(self.m, self.rho, self.mu, self.V)
         self._last_pairs: Pairs | None = None
         self._last_from_plist = False
 
@@ -377,7 +382,8 @@ class ISPHStepper:
         if self.num.pressure_gradient == "symmetric":
             acc_p = op.gradient_symmetric_pairs(pl, p, self.m, self.rho)
         elif self.num.pressure_gradient == "harmonic" and not uni:
-            c_ab = 2.0 / (pl.at_a(self.rho) + pl.at_b(self.rho))
+            c_ab = pl.cached("harmonic", lambda: 2.0 / (pl.at_a(self.rho) + pl.at_b(self.rho)),
+                             self.rho)
             acc_p = op.gradient_pairs(pl, p, self.V, pair_weight=c_ab)
         else:
             acc_p = op.gradient_pairs(pl, p, self.V, uniform=uni) / self.rho[:, None]

@@ -314,3 +314,30 @@ def test_shifting_on_the_pair_list_equals_the_directed_pairs(method, sides, two_
     assert np.abs(fused.x - plain.x).max() > 1e-5  # the shift is ~1e-4 here
     assert np.abs(fused.x - ref.x).max() <= 1e-14
     assert _close(fused.v, ref.v, 1e-12)
+
+
+def test_cached_constant_pair_products_change_nothing():
+    """The pair list keeps gathers of the constant m, rho, mu, V between searches; with
+    nothing declared constant every product is computed afresh: the same run to the
+    last bit, over steps that include neighbour searches."""
+    setup = _setup(900, two_phase=True)
+    runs = []
+    for declare in (True, False):
+        st = _stepper(setup, solver="direct", shifting="fickian")
+        if not declare:
+            st.plist.set_constants()
+        state, reps = _run(st, 30)
+        runs.append((state, st.plist.n_builds))
+    (a, builds_a), (b, builds_b) = runs
+    assert builds_a == builds_b >= 2
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.v, b.v) and np.array_equal(a.p, b.p)
+
+
+def test_constant_gathers_are_read_only():
+    st = _stepper(_setup(400, two_phase=True))
+    _run(st, 1)
+    g = st.plist.at_b(st.rho)
+    assert st.plist.at_b(st.rho) is g  # kept
+    with pytest.raises(ValueError):
+        g[0] = 1.0
+    assert st.plist.at_b(st.rho.copy()).flags.writeable  # not a constant: computed afresh
