@@ -284,6 +284,8 @@ class PairList:
         self.ghost_velocity = ghost_velocity
         self.n_builds = 0
         self.x_build: np.ndarray | None = None
+        self._constants: dict[int, np.ndarray] = {}  # see set_constants
+        self._cache: dict[tuple, np.ndarray] = {}
 
     #: attributes of one search, and of one update (released before the next search)
     _PER_BUILD = ("a", "b", "src_b", "S_a", "S_b", "indptr", "indices", "slot_a", "slot_b",
@@ -465,8 +467,7 @@ class PairList:
         self._cache = {}
 
     def is_constant(self, q: np.ndarray) -> bool:
-        constants = getattr(self, "_constants", None)
-        return bool(constants) and constants.get(id(q)) is q
+        return self._constants.get(id(q)) is q
 
     def cached(self, key: str, make, *depends: np.ndarray) -> np.ndarray:
         """``make()``, kept until the next search when every array it ``depends`` on is
@@ -474,12 +475,11 @@ class PairList:
         if not depends or not all(self.is_constant(q) for q in depends):
             return make()
         k = (key, *(id(q) for q in depends))
-        cache = self.__dict__.setdefault("_cache", {})
-        value = cache.get(k)
+        value = self._cache.get(k)
         if value is None:
             value = np.asarray(make())
             value.setflags(write=False)
-            cache[k] = value
+            self._cache[k] = value
         return value
 
     # ------------------------------------------------------------- views
