@@ -50,9 +50,9 @@ def fickian_displacement_pairs(plist, v: np.ndarray, dt: float, V: np.ndarray,
     """:func:`fickian_displacement` on the undirected pair list (V per fluid particle):
     grad C_a += V_b f_ab grad_W_ab and grad C_b -= V_a f_ab grad_W_ab."""
     W_dx = float(plist.kernel.W(np.array([dx]), plist.h)[0])
-    w = plist.W / W_dx
-    w *= w
-    f = 1.0 + R * w * w if n_exp == 4 else 1.0 + R * (plist.W / W_dx) ** n_exp
+    ratio = plist.W / W_dx
+    # (numpy's float power is a slow pow() call for any exponent but 2)
+    f = 1.0 + R * (np.square(np.square(ratio)) if n_exp == 4 else ratio**n_exp)
     grad_C = np.empty((plist.n_fluid, 2))
     n_ff = plist.n_ff
     if uniform:
@@ -91,36 +91,33 @@ def shift(stepper, x: np.ndarray, v: np.ndarray, dt: float) -> tuple[np.ndarray,
     coeff = stepper.num.shifting_coefficient
     if method not in ("xu", "fickian"):
         raise ValueError(f"shifting.method {method!r}; accepted: none, xu, fickian")
-    fused = getattr(stepper, "_last_from_plist", False)
-    if fused:
+    if getattr(stepper, "_last_from_plist", False):  # the fused path's pair list
         plist, uni = stepper.plist, stepper.uniform
         if method == "xu":
             dr = xu_displacement_pairs(plist, v, dt, C=coeff or 0.04)
         else:
             dr = fickian_displacement_pairs(plist, v, dt, stepper.V, stepper.setup.dx,
                                             A=coeff or 2.0, uniform=uni)
+        v_xy = op.velocity_components(plist, v)
+        grad_u = op.gradient_of_points(plist, v_xy[0], stepper.V, uniform=uni)
+        grad_v = op.gradient_of_points(plist, v_xy[1], stepper.V, uniform=uni)
     else:
         pairs = stepper.last_pairs
+        V_all = pairs.images.scalar(stepper.V)
         if method == "xu":
             dr = xu_displacement(pairs, v, dt, C=coeff or 0.04)
         else:
-            dr = fickian_displacement(pairs, v, dt, pairs.images.scalar(stepper.V),
-                                      stepper.setup.dx, A=coeff or 2.0)
+            dr = fickian_displacement(pairs, v, dt, V_all, stepper.setup.dx,
+                                      A=coeff or 2.0)
+        v_all = pairs.images.velocity(v)
+        grad_u = op.gradient(pairs, v_all[:, 0], V_all)
+        grad_v = op.gradient(pairs, v_all[:, 1], V_all)
     # cap the shift at a fraction of the spacing (guards against isolated particles)
     cap = 0.2 * stepper.setup.dx
     norm = np.linalg.norm(dr, axis=1)
     scale = np.where(norm > cap, cap / np.where(norm > 0, norm, 1.0), 1.0)
     dr *= scale[:, None]
     # first-order Taylor correction of the velocity to the shifted position
-    if fused:
-        v_xy = op.velocity_components(plist, v)
-        grad_u = op.gradient_of_points(plist, v_xy[0], stepper.V, uniform=uni)
-        grad_v = op.gradient_of_points(plist, v_xy[1], stepper.V, uniform=uni)
-    else:
-        V_all = pairs.images.scalar(stepper.V)
-        v_all = pairs.images.velocity(v)
-        grad_u = op.gradient(pairs, v_all[:, 0], V_all)
-        grad_v = op.gradient(pairs, v_all[:, 1], V_all)
     v_new = v + np.stack([np.einsum("ij,ij->i", dr, grad_u),
                           np.einsum("ij,ij->i", dr, grad_v)], axis=1)
     x_new, _, _ = stepper.reflect_into_box(x + dr)
