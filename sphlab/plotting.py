@@ -7,6 +7,7 @@ time series such as the maximum speed.
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -221,8 +222,6 @@ def time_series_panels(ds: xr.Dataset, names: Sequence[str], path: Path, title: 
         ax = axes.flat[a]
         ax.plot(t, ds[name].values, lw=1.0)
         attrs = ds[name].attrs
-        import textwrap
-
         ax.set_title("\n".join(textwrap.wrap(attrs.get("long_name", name), 62)), fontsize=8)
         ax.set_ylabel(f"{name} ({attrs.get('units', '')})", fontsize=7)
         ax.set_xlabel("t (s)", fontsize=7)

@@ -409,8 +409,7 @@ class Simulation:
         if pairs is None:
             return []
         try:
-            V = self.setup.m / self.setup.rho
-            err = np.abs(op.summation_density(pairs, pairs.images.scalar(V),
+            err = np.abs(op.summation_density(pairs, pairs.images.scalar(self.stepper.V),
                                               self.stepper.W0) - 1.0)
         except Exception:  # a stepper without these internals: no list, still stopped
             return []
