@@ -123,6 +123,42 @@ def _filtered(A: sp.csr_matrix, theta: float) -> sp.csr_matrix:
     return F
 
 
+def _preconditioner(ml: pyamg.multilevel.MultilevelSolver,
+                    cycle: str) -> sla.LinearOperator:
+    """One multigrid cycle from a zero guess as a LinearOperator.
+
+    A V-cycle is applied here with the same operations in the same order as
+    ``ml.aspreconditioner(cycle='V')`` (same bits), without the two fine-level residual
+    norms that ``ml.solve(maxiter=1)`` computes around each cycle: two matrix-vector
+    products of the finest matrix per application (about a fifth of a V-cycle). Other
+    cycles go through pyamg."""
+    if str(cycle).upper() != "V" or len(ml.levels) < 2:
+        return ml.aspreconditioner(cycle=cycle)
+    levels = ml.levels
+    last = len(levels) - 2
+
+    def v_cycle(lvl: int, x: np.ndarray, b: np.ndarray) -> None:
+        level = levels[lvl]
+        A = level.A
+        level.presmoother(A, x, b)
+        coarse_b = level.R @ (b - A @ x)
+        coarse_x = np.zeros_like(coarse_b)
+        if lvl == last:
+            coarse_x[:] = ml.coarse_solver(levels[-1].A, coarse_b)
+        else:
+            v_cycle(lvl + 1, coarse_x, coarse_b)
+        x += level.P @ coarse_x
+        level.postsmoother(A, x, b)
+
+    def mv(b: np.ndarray) -> np.ndarray:
+        b = np.ravel(np.asarray(b, dtype=np.float64))
+        x = np.zeros_like(b)
+        v_cycle(0, x, b)
+        return x
+
+    return sla.LinearOperator(levels[0].A.shape, matvec=mv, rmatvec=mv, dtype=np.float64)
+
+
 def _pruned(A: sp.csr_matrix) -> sp.csr_matrix:
     """A without explicit zeros (A itself when it has none)."""
     if A.nnz and not np.all(A.data):
@@ -556,7 +592,7 @@ class _AMGSolver(_BaseSolver):
         # the pruned one would cost its size again at 10^6 particles)
         self._ml_matrix = A0 if self._ml_exact else None
         self._ml_B = self._want_B
-        self._M = self._ml.aspreconditioner(cycle=self.cycle)
+        self._M = _preconditioner(self._ml, self.cycle)
         self._base_rate = None
         self._stale = False
         self.n_builds += 1
