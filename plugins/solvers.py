@@ -159,6 +159,25 @@ def _preconditioner(ml: pyamg.multilevel.MultilevelSolver,
     return sla.LinearOperator(levels[0].A.shape, matvec=mv, rmatvec=mv, dtype=np.float64)
 
 
+#: singular values of the coarsest matrix below this fraction of the finest matrix's largest
+#: diagonal entry are treated as zero by the coarse solve
+COARSE_CUTOFF = 1e-10
+
+
+def _coarse_solver(A: sp.csr_matrix) -> tuple[str, dict[str, float]]:
+    """pyamg's dense pseudo-inverse with an absolute cutoff on the scale of A.
+
+    The Galerkin hierarchy of a pure-Neumann matrix keeps its constant null space down to
+    the coarsest level; when that level is 1 x 1 its one entry is zero up to rounding
+    (~1e-16 of A), and the default relative cutoff keeps it: the coarse correction is then
+    ~1e16, which wrecked stand-alone V-cycles at random (3 systems in 16). With the cutoff
+    at ``COARSE_CUTOFF`` times max |A_ii| that mode is dropped; a regular coarsest level
+    is inverted as before (its singular values are far above the cutoff)."""
+    d = np.abs(A.diagonal())
+    scale = float(d.max()) if d.size else 0.0
+    return ("pinv", {"atol": COARSE_CUTOFF * scale})
+
+
 def _pruned(A: sp.csr_matrix) -> sp.csr_matrix:
     """A without explicit zeros (A itself when it has none)."""
     if A.nnz and not np.all(A.data):
@@ -256,8 +275,21 @@ def _krylov(method: str, A: sp.csr_matrix, b: np.ndarray, x0: np.ndarray, rtol: 
     if method == "cg":
         x, info = sla.cg(A, b, x0=x0, rtol=rtol, atol=0.0, maxiter=maxiter, M=M, callback=cb)
     elif method == "bicgstab":
-        x, info = sla.bicgstab(A, b, x0=x0, rtol=rtol, atol=0.0, maxiter=maxiter, M=M,
+        # scipy's bicgstab returns after a converged half step without calling back, so
+        # the callback undercounts by one there; each iteration applies A once before the
+        # half-step test and once after it: count the products instead (the first one
+        # forms the initial residual when x0 is not zero)
+        products = [0]
+
+        def A_counted(v: np.ndarray) -> np.ndarray:
+            products[0] += 1
+            return A @ v
+
+        op = sla.LinearOperator(A.shape, matvec=A_counted, dtype=A.dtype)
+        x, info = sla.bicgstab(op, b, x0=x0, rtol=rtol, atol=0.0, maxiter=maxiter, M=M,
                                callback=cb)
+        inner = products[0] - (1 if x0 is not None and np.any(x0) else 0)
+        count[0] = max(count[0], (inner + 1) // 2)
     elif method == "gmres":
         rs = max(1, min(int(restart), maxiter))
         cycles = max(1, math.ceil(maxiter / rs))
@@ -739,7 +771,8 @@ class PyAMGCG(_AMGSolver):
         pre, post = _smoothers(self.smoother, self.sweep)
         return pyamg.smoothed_aggregation_solver(
             A, B=self._B(), symmetry="hermitian", strength=self.strength,
-            presmoother=pre, postsmoother=post, max_coarse=self.max_coarse)
+            presmoother=pre, postsmoother=post, max_coarse=self.max_coarse,
+            coarse_solver=_coarse_solver(A))
 
     def _run(self, A, b, x0, rtol, maxiter, proj):
         M = _project_operator(self._M, proj, A.shape[0])
@@ -798,7 +831,8 @@ class PyAMGRugeStuben(_AMGSolver):
         pre, post = _smoothers("gauss_seidel", self.sweep)
         return pyamg.ruge_stuben_solver(A, strength=("classical", {"theta": self.theta}),
                                         presmoother=pre, postsmoother=post,
-                                        max_coarse=self.max_coarse)
+                                        max_coarse=self.max_coarse,
+                                        coarse_solver=_coarse_solver(A))
 
     def _run(self, A, b, x0, rtol, maxiter, proj):
         if self.accel is None:

@@ -26,23 +26,11 @@ from sphlab.testing import strategies as S
 from sphlab.testing.checks import convergence_study, observed_order
 
 # Known failures of built-in plugins found by the suite (bugs for plugins/solvers.py, not
-# suite bugs); id -> (reason, strict).
+# suite bugs); id -> (reason, strict). Fixed since: pyamg_sa's stand-alone cycles on
+# singular Neumann systems (the 1x1 coarsest level, now cut by the coarse solver's absolute
+# cutoff) and bicgstab's iteration count (scipy's half-step exit skipped the callback; the
+# products of A are counted now); tests/test_solvers.py holds their regression tests.
 KNOWN_FAILURES = {
-    # The coarsest level is 1x1 and holds the constant mode, which K annihilates to
-    # rounding, so its pseudo-inverse is 0 or ~1e16 depending on rounding; then the
-    # stand-alone cycles blow up (residual 1e125 after 500 cycles; seen in ~3 runs of 8 on
-    # the same system). Reported honestly (info != 0, converged False). Not strict: it
-    # passes when the rounding is kind.
-    "pyamg_sa-solver_neumann_residual": (
-        "pyamg_sa stand-alone V-cycles diverge at random on singular Neumann systems "
-        "(1x1 singular coarsest level)", False),
-    "pyamg_sa-solver_matches_direct": ("as pyamg_sa-solver_neumann_residual", False),
-    # scipy's bicgstab returns after a converged half step without calling the callback,
-    # so the last iteration is not counted: 59 reported on the jittered system, but
-    # maxiter = 59 stops at 1.1e-8 > rtol and maxiter = 60 converges.
-    "bicgstab_jacobi-solver_honest_report": (
-        "bicgstab under-reports iterations by one (scipy's half-step exit skips the "
-        "callback)", True),
     # 4 iterations reported on the jittered system, but maxiter = 4, 5 or 6 stops after 3
     # with 1.4e-8 > rtol: the residual-replacement round that made the full run converge
     # does not happen (or is not counted) with a small maxiter.

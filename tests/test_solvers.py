@@ -372,3 +372,58 @@ def test_false_convergence_claim_is_not_trusted(monkeypatch, dirichlet, rhs):
     x, info = S.CGJacobi().solve(dirichlet, rhs)
     assert not info.converged and info.info > 0
     assert info.residual == pytest.approx(1.0)
+
+
+# ------------------------------------------------------------------ regressions
+def test_standalone_sa_converges_on_every_neumann_system_whatever_the_random_start():
+    """The Poisson-disk Neumann system coarsens to a 1x1 coarsest level whose entry is
+    zero up to rounding; with the default pseudo-inverse its ~1e16 inverse wrecked the
+    stand-alone cycles in 3 of 16 random starts (pyamg's spectral-radius estimates)."""
+    from sphlab.testing.checks import poisson_test_system
+
+    s = poisson_test_system("poisson_disk")
+    n = s.K.shape[0]
+    Pb = s.b - s.b.mean()
+    state = np.random.get_state()
+    try:
+        for seed in range(16):
+            np.random.seed(seed)
+            solver = S.PyAMGSA()
+            x, info = solver.solve(s.K, s.b, rtol=RTOL, nullspace=np.ones(n))
+            assert solver._ml.levels[-1].A.shape == (1, 1)  # the case of the old failure
+            assert info.converged, f"seed {seed}: {info}"
+            assert np.linalg.norm(Pb - s.K @ x) <= RTOL * np.linalg.norm(Pb)
+    finally:
+        np.random.set_state(state)
+
+
+def test_coarse_solver_keeps_a_regular_coarsest_level_and_drops_a_null_mode():
+    A = sp.csr_matrix(np.array([[2.0, -1.0], [-1.0, 2.0]]))
+    name, kw = S._coarse_solver(A)
+    ml = pyamg.ruge_stuben_solver(pyamg.gallery.poisson((30, 30), format="csr"),
+                                  coarse_solver=(name, kw))
+    Ac = ml.levels[-1].A
+    b = np.arange(1.0, Ac.shape[0] + 1)
+    assert np.allclose(Ac @ ml.coarse_solver(Ac, b), b)  # regular: the exact inverse
+    Z = sp.csr_matrix(np.array([[3e-16]]))  # a 1x1 "zero up to rounding"
+    zero = pyamg.multilevel.coarse_grid_solver(S._coarse_solver(A))
+    assert zero(Z, np.array([1.0]))[0] == 0.0
+
+
+@pytest.mark.parametrize("x0", ["zero", "given"])
+def test_bicgstab_reports_the_iterations_a_rerun_needs(x0):
+    """scipy's bicgstab exits after a converged half step without calling back; the count
+    now includes that iteration: a rerun with maxiter = the count converges."""
+    rng = np.random.default_rng(3)
+    A = (pyamg.gallery.poisson((30, 30), format="csr")
+         + sp.diags(rng.uniform(0.0, 0.5, 900))).tocsr()
+    b = rng.standard_normal(900)
+    start = None if x0 == "zero" else 0.1 * rng.standard_normal(900)
+    for cls in (S.BiCGStabJacobi, S.BiCGStabILU):
+        x, info = cls(rtol=RTOL).solve(A, b, x0=start)
+        assert info.converged and info.iterations > 0
+        x2, info2 = cls(rtol=RTOL, maxiter=info.iterations).solve(A, b, x0=start)
+        assert info2.converged, (cls.__name__, info.iterations, info2)
+        if info.iterations > 1:
+            _, info3 = cls(rtol=RTOL, maxiter=info.iterations - 1).solve(A, b, x0=start)
+            assert not info3.converged  # and no fewer would do
