@@ -5,8 +5,9 @@
 # The dt_mode axis measures what the adaptive time step (time.adaptive) costs in accuracy
 # and saves in time, with the configs' solver (pyamg_rs, forward/backward sweeps): fixed
 # dt = 0.001 (the chapter's) against dt = min(CFL 0.25, viscous, body-force limits) capped
-# at 0.01. Both are measured against the same reference run (fixed dt, the numerical axes
-# are dropped from the reference).
+# at 0.01 (adaptive) or only by those limits (adaptive_limits, cap 1 s). All are measured
+# against the same reference run (fixed dt: the numerical axes are dropped from the
+# reference). Measured: docs/performance.md, "Adaptive time step".
 #   sphlab bench configs/studies/solvers.yaml --quick
 name: solvers
 description: >-
@@ -33,10 +34,12 @@ axes:
     values:
       - {label: fixed, dt: 0.001, t_end: 2.0, output_every: 0.5}
       - {label: adaptive, adaptive: true, cfl: 0.25, dt: 0.01, t_end: 2.0, output_every: 0.5}
+      - {label: adaptive_limits, adaptive: true, cfl: 0.25, dt: 1.0, t_end: 2.0,
+         output_every: 0.5}
 cases:
   # every solver at the fixed dt; the adaptive step with the configs' solver only
   - {dt_mode: fixed}
-  - {dt_mode: adaptive, solver: pyamg_rs_fb}
+  - {dt_mode: [adaptive, adaptive_limits], solver: pyamg_rs_fb}
 reference:
   particles.n: 57092
 limits:
@@ -48,6 +51,8 @@ quick:
     dt_mode:
       - {label: fixed, dt: 0.004, t_end: 0.5, output_every: 0.25}
       - {label: adaptive, adaptive: true, cfl: 0.25, dt: 0.02, t_end: 0.5,
+         output_every: 0.25}
+      - {label: adaptive_limits, adaptive: true, cfl: 0.25, dt: 1.0, t_end: 0.5,
          output_every: 0.25}
   exclude:
     # sparse LU grows fastest with N: about 10 minutes at 3600 particles on two busy cores
