@@ -280,15 +280,12 @@ def report(cmp: dict | None, scal: list[dict] | None, solver: str) -> None:
         ds.attrs["scaling_exponent_cpu"] = k_cpu
         ds.attrs["scaling_exponent_wall"] = k_wall
         ds.attrs["amg_cold_iteration_spread"] = spread
-    RESULTS.mkdir(exist_ok=True)
+    from sphlab.output import write_atomic
+
     # one file per part (and per solver for the scaling), so parts can be rerun alone
     stem = "step_cost_" + "_".join((["compare"] if cmp is not None else [])
                                    + ([f"scaling_{solver}"] if scal else []))
-    path = RESULTS / f"{stem}.nc"
-    tmp = path.with_suffix(".nc.tmp")
-    ds.to_netcdf(tmp)
-    os.replace(tmp, path)
-    print(f"wrote {path}")
+    print(f"wrote {write_atomic(ds, RESULTS / f'{stem}.nc')}")
 
 
 def main() -> None:

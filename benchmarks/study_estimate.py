@@ -107,12 +107,9 @@ def main() -> None:
     for k in ("mean_wall", "median_wall", "mean_cpu"):
         ds[k].attrs["units"] = "s"
     tag = "" if not solver else "_" + "_".join(f"{k}{v}" for k, v in solver.items())
-    out = ROOT / "benchmarks" / "results" / f"study_estimate{tag}.nc"
-    out.parent.mkdir(exist_ok=True)
-    tmp = out.with_suffix(".nc.tmp")
-    ds.to_netcdf(tmp)
-    os.replace(tmp, out)
-    print(f"wrote {out}")
+    from sphlab.output import write_atomic
+
+    print(f"wrote {write_atomic(ds, ROOT / 'benchmarks' / 'results' / f'study_estimate{tag}.nc')}")
 
 
 if __name__ == "__main__":

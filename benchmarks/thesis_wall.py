@@ -98,12 +98,9 @@ def main() -> None:
                "children_peak_rss_gib": measured["peak_rss_gib"],
                "runs_summed_seconds": summed, "target_seconds": TARGET_SECONDS,
                "target_met": int(met), "study_dir": str(outdir)})
-    out = ROOT / "benchmarks" / "results" / "thesis_wall.nc"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".nc.tmp")
-    ds.to_netcdf(tmp)
-    os.replace(tmp, out)
-    print(f"wrote {out}")
+    from sphlab.output import write_atomic
+
+    print(f"wrote {write_atomic(ds, ROOT / 'benchmarks' / 'results' / 'thesis_wall.nc')}")
 
 
 if __name__ == "__main__":
