@@ -52,7 +52,7 @@ quick:
       - {label: fixed, dt: 0.004, t_end: 0.5, output_every: 0.25}
       - {label: adaptive, adaptive: true, cfl: 0.25, dt: 0.02, t_end: 0.5,
          output_every: 0.25}
-      - {label: adaptive_limits, adaptive: true, cfl: 0.25, dt: 1.0, t_end: 0.5,
+      - {label: adaptive_limits, adaptive: true, cfl: 0.25, dt: 0.5, t_end: 0.5,
          output_every: 0.25}
   exclude:
     # sparse LU grows fastest with N: about 10 minutes at 3600 particles on two busy cores
