@@ -264,8 +264,8 @@ def _krylov(method: str, A: sp.csr_matrix, b: np.ndarray, x0: np.ndarray, rtol: 
             restart: int = 50) -> tuple[np.ndarray, int, int]:
     """One SciPy Krylov run; returns (x, scipy info, iterations done).
 
-    For GMRES ``maxiter`` counts inner iterations; it is rounded up to whole restart
-    cycles.
+    For GMRES ``maxiter`` counts inner iterations (a restart cycle is cut short to stay
+    within it).
     """
     count = [0]
 
@@ -291,10 +291,21 @@ def _krylov(method: str, A: sp.csr_matrix, b: np.ndarray, x0: np.ndarray, rtol: 
         inner = products[0] - (1 if x0 is not None and np.any(x0) else 0)
         count[0] = max(count[0], (inner + 1) // 2)
     elif method == "gmres":
-        rs = max(1, min(int(restart), maxiter))
-        cycles = max(1, math.ceil(maxiter / rs))
-        x, info = sla.gmres(A, b, x0=x0, rtol=rtol, atol=0.0, restart=rs, maxiter=cycles,
-                            M=M, callback=cb, callback_type="pr_norm")
+        # one restart cycle per scipy call, each of at most the inner iterations left:
+        # ``maxiter`` bounds the inner iterations exactly (a cycle whose residual estimate
+        # converged but whose true residual did not is followed by another, as scipy's own
+        # restart would, only never past maxiter)
+        x = np.array(x0, dtype=np.float64, copy=True) if x0 is not None else None
+        info = 1
+        while count[0] < maxiter:
+            before = count[0]
+            rs = max(1, min(int(restart), maxiter - before))
+            x, info = sla.gmres(A, b, x0=x, rtol=rtol, atol=0.0, restart=rs, maxiter=1,
+                                M=M, callback=cb, callback_type="pr_norm")
+            if info <= 0 or count[0] == before:  # converged, breakdown, or no progress
+                break
+        if info > 0:
+            info = count[0]
     else:  # pragma: no cover - guarded by the constructors
         raise ValueError(f"unknown Krylov method {method!r}")
     return np.asarray(x, dtype=np.float64), int(info), count[0]

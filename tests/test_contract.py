@@ -28,15 +28,11 @@ from sphlab.testing.checks import convergence_study, observed_order
 # Known failures of built-in plugins found by the suite (bugs for plugins/solvers.py, not
 # suite bugs); id -> (reason, strict). Fixed since: pyamg_sa's stand-alone cycles on
 # singular Neumann systems (the 1x1 coarsest level, now cut by the coarse solver's absolute
-# cutoff) and bicgstab's iteration count (scipy's half-step exit skipped the callback; the
-# products of A are counted now); tests/test_solvers.py holds their regression tests.
-KNOWN_FAILURES = {
-    # 4 iterations reported on the jittered system, but maxiter = 4, 5 or 6 stops after 3
-    # with 1.4e-8 > rtol: the residual-replacement round that made the full run converge
-    # does not happen (or is not counted) with a small maxiter.
-    "gmres_ilu-solver_honest_report": (
-        "gmres_ilu: rerun with maxiter = the reported iterations does not converge", True),
-}
+# cutoff), bicgstab's iteration count (scipy's half-step exit skipped the callback; the
+# products of A are counted now) and gmres's (a rerun with maxiter = the reported count did
+# not converge: one restart cycle per scipy call now, never past maxiter inner iterations);
+# tests/test_solvers.py holds their regression tests.
+KNOWN_FAILURES: dict[str, tuple[str, bool]] = {}
 
 
 # --------------------------------------------------------------------------- the suite

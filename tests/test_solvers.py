@@ -411,15 +411,21 @@ def test_coarse_solver_keeps_a_regular_coarsest_level_and_drops_a_null_mode():
 
 
 @pytest.mark.parametrize("x0", ["zero", "given"])
-def test_bicgstab_reports_the_iterations_a_rerun_needs(x0):
-    """scipy's bicgstab exits after a converged half step without calling back; the count
-    now includes that iteration: a rerun with maxiter = the count converges."""
+@pytest.mark.parametrize("family", ["bicgstab", "gmres"])
+def test_krylov_reports_the_iterations_a_rerun_needs(x0, family):
+    """A rerun with maxiter = the reported count converges, and with one fewer it does
+    not. scipy's bicgstab exits after a converged half step without calling back (the
+    count missed that iteration); gmres restarted cycles that a small maxiter cut off
+    (maxiter was rounded to whole cycles, and one cycle ended when its residual estimate
+    converged though the true residual had not)."""
     rng = np.random.default_rng(3)
     A = (pyamg.gallery.poisson((30, 30), format="csr")
          + sp.diags(rng.uniform(0.0, 0.5, 900))).tocsr()
     b = rng.standard_normal(900)
     start = None if x0 == "zero" else 0.1 * rng.standard_normal(900)
-    for cls in (S.BiCGStabJacobi, S.BiCGStabILU):
+    classes = {"bicgstab": (S.BiCGStabJacobi, S.BiCGStabILU),
+               "gmres": (S.GMRESJacobi, S.GMRESILU)}[family]
+    for cls in classes:
         x, info = cls(rtol=RTOL).solve(A, b, x0=start)
         assert info.converged and info.iterations > 0
         x2, info2 = cls(rtol=RTOL, maxiter=info.iterations).solve(A, b, x0=start)
