@@ -6,8 +6,9 @@
 
 Part ``compare``: the vortex spin-down at 14,273 particles (lattice placement, cubic
 spline, h/dx 1.3, cleary_monaghan, rtol 1e-8, no-slip ghost walls, dt 0.001): the sphlab
-step with pyamg_cg (the chapter configuration), pyamg_cg with a filtered hierarchy and
-pyamg_rs, and the straightforward step of benchmarks/baseline_step.py, stepped in turn in
+step with pyamg_rs and forward/backward sweeps (the configs' solver), pyamg_rs symmetric,
+pyamg_cg with and without a filtered hierarchy, and the straightforward step of
+benchmarks/baseline_step.py, stepped in turn in
 one process (so machine noise hits all of them alike). Reported: median and mean wall
 time per step, median CPU time (time.process_time: what the step costs when it gets a
 core; the machine is shared by other processes), the split per phase, the ratio to the
@@ -19,7 +20,8 @@ with dx so that the CFL number is the chapter's (0.015) at every N: mean and
 median time per step over a few steps after warm-up (neighbour searches included: the
 mean is the amortised cost), the pressure-solve iterations warm-started as in a run and
 from zero (AMG-CG and Jacobi-CG on the same matrix, for contrast), the peak resident
-memory of the process (resource.getrusage), and the fitted exponent of time ~ N^k.
+memory of the process (resource.getrusage), the split per phase, and the fitted exponent
+of time ~ N^k (``--solver``, default pyamg_rs_fb).
 
 Results: a table on stdout and benchmarks/results/step_cost_<parts>.nc (xarray):
 step_cost_compare.nc, step_cost_scaling_<solver>.nc.
@@ -255,21 +257,25 @@ def report(cmp: dict | None, scal: list[dict] | None, solver: str) -> None:
         jac = np.array([d["cold"].get("jacobi", np.nan) for d in scal], float)
         rss = np.array([d["peak_rss_bytes"] for d in scal], float)
         print(f"\nScaling ({solver}); time per step includes amortised neighbour searches")
+        phase = np.array([[np.mean([p[q] for p in d["phases"]]) for q in PHASES]
+                          for d in scal])
         print(f"{'N':>10s} {'mean ms':>9s} {'cpu ms':>9s} {'us/part':>8s} {'AMG warm':>9s} "
-              f"{'AMG cold':>9s} {'Jacobi':>8s} {'RSS GiB':>8s} {'searches':>8s}")
+              f"{'AMG cold':>9s} {'Jacobi':>8s} {'RSS GiB':>8s} {'searches':>8s}  "
+              + " ".join(f"{q:>10s}" for q in PHASES))
         for i, d in enumerate(scal):
             print(f"{int(n[i]):>10,d} {mean_wall[i] * 1e3:9.1f} {mean_cpu[i] * 1e3:9.1f} "
                   f"{mean_cpu[i] / n[i] * 1e6:8.2f} {amg_w[i]:9.1f} {amg_c[i]:9.0f} "
-                  f"{jac[i]:8.0f} {rss[i] / 2**30:8.2f} {d['searches']:>4d}/{d['steps']}")
+                  f"{jac[i]:8.0f} {rss[i] / 2**30:8.2f} {d['searches']:>4d}/{d['steps']}    "
+                  + " ".join(f"{t * 1e3:10.1f}" for t in phase[i]))
+        print("(phases: mean wall ms per step)")
         spread = (amg_c.max() - amg_c.min()) / amg_c.min()
         print(f"fitted exponent: time ~ N^{k_cpu:.3f} (CPU), N^{k_wall:.3f} (wall); "
               f"AMG-CG cold iterations spread {100 * spread:.0f}% over the range")
-        ds = ds.assign_coords(n=n.astype(int))
+        ds = ds.assign_coords(n=n.astype(int), phase=list(PHASES))
         ds["mean_step_seconds"] = ("n", mean_wall, {"units": "s"})
         ds["mean_step_cpu_seconds"] = ("n", mean_cpu, {"units": "s"})
         ds["median_step_cpu_seconds"] = ("n", med_cpu, {"units": "s"})
-        ds["phase_seconds"] = (("n", "phase"), [[np.mean([p[q] for p in d["phases"]])
-                                                 for q in PHASES] for d in scal],
+        ds["phase_seconds"] = (("n", "phase"), phase,
                                {"units": "s", "long_name": "mean wall time per phase"})
         ds["amg_iterations_warm"] = ("n", amg_w, {"units": "1"})
         ds["amg_iterations_cold"] = ("n", amg_c, {"units": "1"})
@@ -296,7 +302,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--sizes", default="4000,16000,64000,256000,1000000")
-    ap.add_argument("--solver", default="pyamg_cg", choices=list(VARIANTS))
+    ap.add_argument("--solver", default="pyamg_rs_fb", choices=list(VARIANTS),
+                    help="the scaling part's solver (default: the configs' pyamg_rs_fb)")
     ap.add_argument("--child", type=int)
     ap.add_argument("--steps", type=int, default=8)
     ap.add_argument("--warmup", type=int, default=3)
