@@ -32,6 +32,7 @@ class ClearyMonaghan(Laplacian):
     symmetric = True
     definite = True
     expected_order = 2.0  # O(h^2); measured 1.95 (sphlab.testing convergence check, h ~ dx^1/2)
+    pairwise = True
 
     def __init__(self) -> None:
         pass
@@ -62,6 +63,7 @@ class MorrisRegularised(Laplacian):
     symmetric = True
     definite = True
     expected_order = 1.0  # measured 1.47, falling: eta^2 = 0.01 h^2 leaves a ~1% bias
+    pairwise = True
 
     def __init__(self, eta_factor: float = 0.01) -> None:
         if eta_factor < 0:
@@ -86,6 +88,7 @@ class KernelSecondDerivative(Laplacian):
     symmetric = True
     definite = False
     expected_order = 2.0  # O(h^2); measured 1.89 (sphlab.testing convergence check, h ~ dx^1/2)
+    pairwise = True
 
     def __init__(self) -> None:
         pass

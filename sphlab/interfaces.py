@@ -139,6 +139,10 @@ class Laplacian(Plugin):
     #: observed order of convergence on lattices declared by the plugin (for the contract
     #: suite: the error of a quadratic field's Laplacian must fall at least this fast)
     expected_order: ClassVar[float] = 0.0
+    #: whether a pair's coefficient depends on that pair alone (its i, j, r, W, F and the
+    #: m, rho of its ends), so that the fused step may evaluate ``pair_coefficients`` on
+    #: blocks of pairs (checked by the contract suite: blocks give the same values)
+    pairwise: ClassVar[bool] = False
 
     @abstractmethod
     def pair_coefficients(self, pairs: Any, m: np.ndarray, rho: np.ndarray) -> np.ndarray:

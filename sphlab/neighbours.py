@@ -218,18 +218,22 @@ class PairView:
     names of :class:`Pairs` (what a Laplacian plugin's ``pair_coefficients`` reads).
 
     ``reverse`` views the fluid-fluid block from the other end (i = b, j = a):
-    r, W and F are symmetric; r_ij and grad_W change sign.
+    r, W and F are symmetric; r_ij and grad_W change sign. ``block`` restricts the view
+    to a slice of the pairs (of the fluid-fluid ones when ``reverse``).
     """
 
-    def __init__(self, plist: PairList, reverse: bool = False) -> None:
+    def __init__(self, plist: PairList, reverse: bool = False,
+                 block: slice | None = None) -> None:
         self._pl = plist
         self._reverse = reverse
         k = plist.n_ff if reverse else plist.n_pairs
-        self.i = plist.b[:k] if reverse else plist.a
-        self.j = plist.a[:k] if reverse else plist.b
-        self.r = plist.r[:k]
-        self.W = plist.W[:k]
-        self.F = plist.F[:k]
+        s = slice(0, k) if block is None else slice(*block.indices(k))
+        self._block = s
+        self.i = plist.b[s] if reverse else plist.a[s]
+        self.j = plist.a[s] if reverse else plist.b[s]
+        self.r = plist.r[s]
+        self.W = plist.W[s]
+        self.F = plist.F[s]
         self.h = plist.h
         self.kernel = plist.kernel
         self.images = plist.images
@@ -244,9 +248,8 @@ class PairView:
 
     @property
     def r_ij(self) -> np.ndarray:
-        k = len(self.i)
         s = -1.0 if self._reverse else 1.0
-        return s * np.column_stack([self._pl.dx[:k], self._pl.dy[:k]])
+        return s * np.column_stack([self._pl.dx[self._block], self._pl.dy[self._block]])
 
     @property
     def grad_W(self) -> np.ndarray:
@@ -268,7 +271,19 @@ class PairList:
 
     Per-step arrays over the candidates: dx, dy (r_ab = x_a - x_b), r2, r, W, F
     (= W'(r)/r), gx, gy (grad_a W_ab), ``inside`` (r < r_c).
+
+    **Blocks.** Above ``block_pairs`` candidates the per-step pair loops run block by
+    block into buffers kept from one step to the next (:meth:`blockwise`): each
+    pair-sized temporary of numpy would otherwise be a fresh ``mmap`` of ~100 MB at
+    10^6 particles, faulted in page by page at every step (the allocator maps every
+    block above 32 MB afresh). Elementwise arithmetic does not depend on the blocking,
+    so the results are the same to the bit (test).
     """
+
+    #: candidates per block of the per-step pair loops (2 MiB of float64 temporaries)
+    block_pairs: int = 2**18
+    #: scratch buffers for :meth:`blockwise` (operators use slots 0, 1, 2)
+    n_scratch: int = 3
 
     def __init__(self, bounds: tuple[float, float, float, float], sides: dict[str, Side],
                  kernel: Kernel, h: float, skin: float = 0.0,
@@ -286,10 +301,11 @@ class PairList:
         self.x_build: np.ndarray | None = None
         self._constants: dict[int, np.ndarray] = {}  # see set_constants
         self._cache: dict[tuple, np.ndarray] = {}
+        self._buffers: dict | None = None  # see buffer
 
     #: attributes of one search, and of one update (released before the next search)
     _PER_BUILD = ("a", "b", "src_b", "S_a", "S_b", "indptr", "indices", "slot_a", "slot_b",
-                  "slot_diag", "sign", "shift", "_dir")
+                  "slot_diag", "sign", "shift", "_dir", "_buffers")
     _PER_STEP = ("x_all", "dx", "dy", "r2", "inside", "r", "W", "F", "gx", "gy")
 
     # ------------------------------------------------------------- search
@@ -410,22 +426,69 @@ class PairList:
             xs = np.concatenate([xs, self.sign[:, 0] * xs[src] + self.shift[:, 0]])
             ys = np.concatenate([ys, self.sign[:, 1] * ys[src] + self.shift[:, 1]])
         self.x_all = (xs, ys)
-        a, b = self.a, self.b
-        self.dx = dx = np.take(xs, a) - np.take(xs, b)
-        self.dy = dy = np.take(ys, a) - np.take(ys, b)
-        self.r2 = r2 = dx * dx + dy * dy
-        self.inside = inside = r2 < self.r_c**2
-        self.r = r = np.sqrt(r2)
+        blocks = self.blocks()
+        if len(blocks) == 1:
+            values = self._geometry(xs, ys, blocks[0])
+        else:  # into the buffers of this search, block by block
+            values = tuple(self.buffer(k, bool if k == "inside" else float)
+                           for k in self._GEOMETRY)
+            for s in blocks:
+                for buf, v in zip(values, self._geometry(xs, ys, s), strict=True):
+                    buf[s] = v
+        for k, v in zip(self._GEOMETRY, values, strict=True):
+            setattr(self, k, v)
+        return rebuilt
+
+    _GEOMETRY = ("dx", "dy", "r2", "inside", "r", "W", "F", "gx", "gy")
+
+    def _geometry(self, xs: np.ndarray, ys: np.ndarray, s: slice) -> tuple:
+        """The arrays of ``_GEOMETRY`` over the candidates ``s``."""
+        a, b = self.a[s], self.b[s]
+        dx = np.take(xs, a) - np.take(xs, b)
+        dy = np.take(ys, a) - np.take(ys, b)
+        r2 = dx * dx + dy * dy
+        inside = r2 < self.r_c**2
+        r = np.sqrt(r2)
         W, dW = self.kernel.W_and_dW_dr(r, self.h)
         F = np.divide(dW, r, out=np.zeros_like(r), where=r > 0)
         F *= inside
-        self.F = F
         W = np.asarray(W, dtype=float)
         W *= inside
-        self.W = W
-        self.gx = dx * F
-        self.gy = dy * F
-        return rebuilt
+        return dx, dy, r2, inside, r, W, F, dx * F, dy * F
+
+    # ------------------------------------------------------------- blocks
+    def blocks(self, stop: int | None = None) -> list[slice]:
+        """The candidates [0, stop) (all of them by default) in blocks of
+        ``block_pairs``."""
+        P = self.n_pairs if stop is None else stop
+        step = max(int(self.block_pairs), 1)
+        return [slice(k, min(k + step, P)) for k in range(0, P, step)] or [slice(0, 0)]
+
+    def buffer(self, key, dtype=float) -> np.ndarray:
+        """A pair-sized array kept until the next search (contents undefined)."""
+        if self._buffers is None:
+            self._buffers = {}
+        buf = self._buffers.get(key)
+        if buf is None:
+            buf = self._buffers[key] = np.empty(self.n_pairs, dtype=dtype)
+        return buf
+
+    def blockwise(self, slot: int, expr, stop: int | None = None) -> np.ndarray:
+        """``expr(s)`` over the candidates [0, stop), a float per pair.
+
+        With one block this is ``expr`` of all of them (a new array); with several, each
+        block's values go into scratch buffer ``slot`` (< ``n_scratch``), which the next
+        ``blockwise`` into the same slot overwrites: use the result before that.
+        """
+        blocks = self.blocks(stop)
+        if len(blocks) == 1:
+            return np.asarray(expr(blocks[0]), dtype=float)
+        if not 0 <= slot < self.n_scratch:
+            raise ValueError(f"scratch slot {slot}; accepted: 0 to {self.n_scratch - 1}")
+        out = self.buffer(("scratch", slot))[:blocks[-1].stop]
+        for s in blocks:
+            out[s] = expr(s)
+        return out
 
     def counts(self) -> tuple[int, int]:
         """(directed pairs within r_c, images) as :class:`Pairs` would count them."""

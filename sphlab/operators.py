@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .neighbours import PairList, Pairs
+from .neighbours import PairList, Pairs, PairView
 
 DIVERGENCE_WEIGHTS = ("volume", "mass")
 
@@ -76,7 +76,9 @@ def rms(q: np.ndarray) -> float:
 # The same operators over the undirected pairs of a :class:`PairList`: each pair is
 # evaluated once and its contributions go to both ends through the incidence matrices
 # (S_a, S_b); images contribute to a only. Per-point fields are given as components
-# (x, y) of every point, fluid then images.
+# (x, y) of every point, fluid then images. Pair-sized values are written as functions
+# of a block s of pairs (``plist.blockwise``: one block below ``block_pairs`` pairs,
+# buffers kept between steps above), each in its own scratch slot.
 
 
 def velocity_components(plist: PairList, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -85,9 +87,9 @@ def velocity_components(plist: PairList, v: np.ndarray) -> tuple[np.ndarray, np.
     return np.ascontiguousarray(v_all[:, 0]), np.ascontiguousarray(v_all[:, 1])
 
 
-def _difference(plist: PairList, q: np.ndarray) -> np.ndarray:
-    """q_b - q_a over the pairs for a per-point array q (fluid then images)."""
-    return np.take(q, plist.b) - np.take(q, plist.a)
+def _difference(plist: PairList, q: np.ndarray, s: slice) -> np.ndarray:
+    """q_b - q_a over the pairs s for a per-point array q (fluid then images)."""
+    return np.take(q, plist.b[s]) - np.take(q, plist.a[s])
 
 
 def divergence_pairs(plist: PairList, v_xy: tuple[np.ndarray, np.ndarray],
@@ -97,12 +99,14 @@ def divergence_pairs(plist: PairList, v_xy: tuple[np.ndarray, np.ndarray],
     ``v_xy``: velocity components of every point; ``w`` the weight per fluid particle
     (m/rho or m); ``uniform``: w is the same for every particle.
     """
-    d = _difference(plist, v_xy[0]) * plist.gx
-    d += _difference(plist, v_xy[1]) * plist.gy
+    vx, vy, gx, gy = *v_xy, plist.gx, plist.gy
+    d = plist.blockwise(0, lambda s: _difference(plist, vx, s) * gx[s]
+                        + _difference(plist, vy, s) * gy[s])
     if uniform:
         return w[0] * plist.sum_sym(d)
-    n_ff = plist.n_ff
-    return plist.scatter(plist.at_b(w) * d, plist.at_a_ff(w) * d[:n_ff])
+    w_b, w_a = plist.at_b(w), plist.at_a_ff(w)
+    return plist.scatter(plist.blockwise(1, lambda s: w_b[s] * d[s]),
+                         plist.blockwise(2, lambda s: w_a[s] * d[s], stop=plist.n_ff))
 
 
 def gradient_pairs(plist: PairList, q: np.ndarray, V: np.ndarray,
@@ -111,9 +115,12 @@ def gradient_pairs(plist: PairList, q: np.ndarray, V: np.ndarray,
     """Difference gradient (grad q)_i = sum_j V_j c_ij (q_j - q_i) grad_W, shape (N, 2);
     q and V per fluid particle (images carry their source's value); c_ij = 1 unless a
     symmetric ``pair_weight`` is given (e.g. 2/(rho_i + rho_j))."""
-    dq = plist.at_b(q) - plist.at_a(q)
-    if pair_weight is not None:
-        dq = dq * pair_weight
+    src_b, a = plist.src_b, plist.a
+    if pair_weight is None:
+        dq = plist.blockwise(0, lambda s: np.take(q, src_b[s]) - np.take(q, a[s]))
+    else:
+        dq = plist.blockwise(0, lambda s: (np.take(q, src_b[s]) - np.take(q, a[s]))
+                             * pair_weight[s])
     return _gradient_of_differences(plist, dq, V, uniform)
 
 
@@ -121,36 +128,39 @@ def gradient_of_points(plist: PairList, q_all: np.ndarray, V: np.ndarray,
                        uniform: bool = False) -> np.ndarray:
     """As :func:`gradient_pairs` for a field given at every point (fluid then images),
     e.g. a velocity component whose ghosts carry the wall velocity, shape (N, 2)."""
-    return _gradient_of_differences(plist, _difference(plist, q_all), V, uniform)
+    dq = plist.blockwise(0, lambda s: _difference(plist, q_all, s))
+    return _gradient_of_differences(plist, dq, V, uniform)
 
 
 def _gradient_of_differences(plist: PairList, dq: np.ndarray, V: np.ndarray,
                              uniform: bool) -> np.ndarray:
-    """sum_j V_j dq_ij grad_W_ij to both ends of each pair, dq = q_b - q_a per pair."""
-    n_ff = plist.n_ff
+    """sum_j V_j dq_ij grad_W_ij to both ends of each pair, dq = q_b - q_a per pair
+    (dq in scratch slot 0)."""
     out = np.empty((plist.n_fluid, 2))
     if uniform:
         for c, g in enumerate((plist.gx, plist.gy)):
-            out[:, c] = V[0] * plist.sum_sym(dq * g)
+            out[:, c] = V[0] * plist.sum_sym(plist.blockwise(1, lambda s, g=g: dq[s] * g[s]))
         return out
-    Vb = plist.at_b(V) * dq
-    Va = plist.at_a_ff(V) * dq[:n_ff]
+    V_b, V_a = plist.at_b(V), plist.at_a_ff(V)
     for c, g in enumerate((plist.gx, plist.gy)):
-        out[:, c] = plist.scatter(Vb * g, Va * g[:n_ff])
+        out[:, c] = plist.scatter(
+            plist.blockwise(1, lambda s, g=g: V_b[s] * dq[s] * g[s]),
+            plist.blockwise(2, lambda s, g=g: V_a[s] * dq[s] * g[s], stop=plist.n_ff))
     return out
 
 
 def gradient_symmetric_pairs(plist: PairList, p: np.ndarray, m: np.ndarray,
                              rho: np.ndarray) -> np.ndarray:
     """(1/rho grad p)_i = sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) grad_W, shape (N, 2)."""
-    s = p / rho**2
-    c = plist.at_a(s) + plist.at_b(s)
-    n_ff = plist.n_ff
-    cb = plist.at_b(m) * c
-    ca = -plist.at_a_ff(m) * c[:n_ff]
+    p_rho2 = p / rho**2
+    a, src_b = plist.a, plist.src_b
+    c = plist.blockwise(0, lambda s: np.take(p_rho2, a[s]) + np.take(p_rho2, src_b[s]))
+    m_b, m_a = plist.at_b(m), plist.at_a_ff(m)
     out = np.empty((plist.n_fluid, 2))
     for k, g in enumerate((plist.gx, plist.gy)):
-        out[:, k] = plist.scatter(cb * g, ca * g[:n_ff])
+        out[:, k] = plist.scatter(
+            plist.blockwise(1, lambda s, g=g: m_b[s] * c[s] * g[s]),
+            plist.blockwise(2, lambda s, g=g: -m_a[s] * c[s] * g[s], stop=plist.n_ff))
     return out
 
 
@@ -160,32 +170,38 @@ def morris_viscosity_pairs(plist: PairList, v_xy: tuple[np.ndarray, np.ndarray],
     """Morris et al. (1997) viscous acceleration (length/time^2), shape (N, 2):
     sum_j m_j (mu_i + mu_j) (r_ij . grad_W) v_ij / (rho_i rho_j (|r_ij|^2 + eta^2));
     m, rho, mu per fluid particle."""
-    r2 = plist.r2
-    f = plist.F * r2 / (r2 + eta2)  # (r_ij . grad_W) / (|r_ij|^2 + eta^2)
+    r2, F = plist.r2, plist.F
     out = np.empty((plist.n_fluid, 2))
+    # f = (r_ij . grad_W) / (|r_ij|^2 + eta^2) times the pair's viscosity factor
     if uniform:
-        f *= 2.0 * mu[0] * m[0] / rho[0] ** 2
+        k = 2.0 * mu[0] * m[0] / rho[0] ** 2
+        f = plist.blockwise(0, lambda s: F[s] * r2[s] / (r2[s] + eta2) * k)
         for c, vc in enumerate(v_xy):
-            out[:, c] = plist.sum_anti(-_difference(plist, vc) * f)
+            out[:, c] = plist.sum_anti(
+                plist.blockwise(1, lambda s, vc=vc: -_difference(plist, vc, s) * f[s]))
         return out
-    n_ff = plist.n_ff
-    f *= plist.cached("morris", lambda: (plist.at_a(mu) + plist.at_b(mu))
-                      / (plist.at_a(rho) * plist.at_b(rho)), mu, rho)
-    fb = plist.at_b(m) * f
-    fa = -plist.at_a_ff(m) * f[:n_ff]
+    k_ab = plist.cached("morris", lambda: (plist.at_a(mu) + plist.at_b(mu))
+                        / (plist.at_a(rho) * plist.at_b(rho)), mu, rho)
+    f = plist.blockwise(0, lambda s: F[s] * r2[s] / (r2[s] + eta2) * k_ab[s])
+    m_b, m_a = plist.at_b(m), plist.at_a_ff(m)
     for c, vc in enumerate(v_xy):
-        v_ab = -_difference(plist, vc)
-        out[:, c] = plist.scatter(fb * v_ab, fa * v_ab[:n_ff])
+        out[:, c] = plist.scatter(
+            plist.blockwise(1, lambda s, vc=vc: m_b[s] * f[s] * -_difference(plist, vc, s)),
+            plist.blockwise(2, lambda s, vc=vc: -m_a[s] * f[s] * -_difference(plist, vc, s),
+                            stop=plist.n_ff))
     return out
 
 
 def summation_density_pairs(plist: PairList, m: np.ndarray, W0: float,
                             uniform: bool = False) -> np.ndarray:
     """rho_i = m_i W(0) + sum_j m_j W_ij (mass/length^2), images included."""
+    W = plist.W
     if uniform:
-        return m * W0 + m[0] * plist.sum_sym(plist.W)
-    n_ff = plist.n_ff
-    return m * W0 + plist.scatter(plist.at_b(m) * plist.W, plist.at_a_ff(m) * plist.W[:n_ff])
+        return m * W0 + m[0] * plist.sum_sym(W)
+    m_b, m_a = plist.at_b(m), plist.at_a_ff(m)
+    return m * W0 + plist.scatter(plist.blockwise(1, lambda s: m_b[s] * W[s]),
+                                  plist.blockwise(2, lambda s: m_a[s] * W[s],
+                                                  stop=plist.n_ff))
 
 
 def assemble_ppe(plist: PairList, laplacian, m: np.ndarray, rho: np.ndarray,
@@ -195,25 +211,34 @@ def assemble_ppe(plist: PairList, laplacian, m: np.ndarray, rho: np.ndarray,
 
     ``laplacian.pair_coefficients`` is evaluated on the forward view of the pairs and,
     unless ``symmetric_pairs`` (a_ij = a_ji: a symmetric Laplacian with uniform m and
-    rho), on the reverse view of the fluid-fluid pairs. Images are folded onto their
-    sources; a particle's own image drops out (p_i - p_i = 0). The diagonal is minus
-    the sum of the row, so constants are in the null space to rounding.
+    rho), on the reverse view of the fluid-fluid pairs, block by block when the plugin
+    declares ``pairwise``. Images are folded onto their sources; a particle's own image
+    drops out (p_i - p_i = 0). The diagonal is minus the sum of the row, so constants
+    are in the null space to rounding.
     """
     n_ff, nnz = plist.n_ff, plist.n_nz
     m_all = plist.images.scalar(m)
     rho_all = plist.images.scalar(rho)
-    fwd, rev = plist.views()
-    c_f = np.asarray(laplacian.pair_coefficients(fwd, m_all, rho_all), dtype=float)
-    c_f = c_f * plist.inside
-    if symmetric_pairs:
-        c_r = c_f[:n_ff]
-    else:
-        c_r = np.asarray(laplacian.pair_coefficients(rev, m_all, rho_all), dtype=float)
-        c_r = c_r * plist.inside[:n_ff]
+    inside, a, b = plist.inside, plist.a, plist.b
     w = np.asarray(laplacian.row_weights(m, rho), dtype=float)
-    data = np.bincount(plist.slot_a, weights=-np.take(w, plist.a) * c_f, minlength=nnz + 1)
-    data -= np.bincount(plist.slot_b, weights=np.take(w, plist.b[:n_ff]) * c_r,
-                        minlength=nnz + 1)
+
+    def coefficients(slot: int, reverse: bool) -> np.ndarray:
+        """a_ij of the forward (or reverse, fluid-fluid) pairs, zero beyond r_c."""
+        stop = n_ff if reverse else None
+        if getattr(laplacian, "pairwise", False):
+            return plist.blockwise(slot, lambda s: np.asarray(laplacian.pair_coefficients(
+                PairView(plist, reverse, s), m_all, rho_all), dtype=float) * inside[s],
+                stop=stop)
+        c = np.asarray(laplacian.pair_coefficients(PairView(plist, reverse), m_all,
+                                                   rho_all), dtype=float)
+        return c * inside[:stop]
+
+    c_f = coefficients(0, reverse=False)
+    data = np.bincount(plist.slot_a, minlength=nnz + 1,
+                       weights=plist.blockwise(1, lambda s: -np.take(w, a[s]) * c_f[s]))
+    c_r = c_f[:n_ff] if symmetric_pairs else coefficients(2, reverse=True)
+    data -= np.bincount(plist.slot_b, minlength=nnz + 1, weights=plist.blockwise(
+        1, lambda s: np.take(w, b[s]) * c_r[s], stop=n_ff))
     data = data[:nnz]
     data[plist.slot_diag] = -np.add.reduceat(data, plist.indptr[:-1])
     return plist.matrix(data), w

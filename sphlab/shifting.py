@@ -50,19 +50,24 @@ def fickian_displacement_pairs(plist, v: np.ndarray, dt: float, V: np.ndarray,
     """:func:`fickian_displacement` on the undirected pair list (V per fluid particle):
     grad C_a += V_b f_ab grad_W_ab and grad C_b -= V_a f_ab grad_W_ab."""
     W_dx = float(plist.kernel.W(np.array([dx]), plist.h)[0])
-    ratio = plist.W / W_dx
-    # (numpy's float power is a slow pow() call for any exponent but 2)
-    f = 1.0 + R * (np.square(np.square(ratio)) if n_exp == 4 else ratio**n_exp)
+    W = plist.W
+
+    def f_ab(s: slice) -> np.ndarray:
+        ratio = W[s] / W_dx
+        # (numpy's float power is a slow pow() call for any exponent but 2)
+        return 1.0 + R * (np.square(np.square(ratio)) if n_exp == 4 else ratio**n_exp)
+
+    f = plist.blockwise(0, f_ab)
     grad_C = np.empty((plist.n_fluid, 2))
-    n_ff = plist.n_ff
     if uniform:
         for c, g in enumerate((plist.gx, plist.gy)):
-            grad_C[:, c] = V[0] * plist.sum_anti(f * g)
+            grad_C[:, c] = V[0] * plist.sum_anti(plist.blockwise(1, lambda s, g=g: f[s] * g[s]))
     else:
-        fb = plist.at_b(V) * f
-        fa = -plist.at_a_ff(V) * f[:n_ff]
+        V_b, V_a = plist.at_b(V), plist.at_a_ff(V)
         for c, g in enumerate((plist.gx, plist.gy)):
-            grad_C[:, c] = plist.scatter(fb * g, fa * g[:n_ff])
+            grad_C[:, c] = plist.scatter(
+                plist.blockwise(1, lambda s, g=g: V_b[s] * f[s] * g[s]),
+                plist.blockwise(2, lambda s, g=g: -V_a[s] * f[s] * g[s], stop=plist.n_ff))
     D = A * plist.h * np.sqrt(np.einsum("ij,ij->i", v, v)) * dt
     return -D[:, None] * grad_C
 
@@ -70,18 +75,23 @@ def fickian_displacement_pairs(plist, v: np.ndarray, dt: float, V: np.ndarray,
 def xu_displacement_pairs(plist, v: np.ndarray, dt: float, C: float = 0.04) -> np.ndarray:
     """:func:`xu_displacement` on the undirected pair list: with r_ab = x_a - x_b,
     a moves along +rbar_a^2 r_ab / |r_ab|^3 and b along -rbar_b^2 r_ab / |r_ab|^3."""
-    n_ff = plist.n_ff
-    inside = plist.inside
-    count = np.maximum(plist.sum_sym(inside.astype(float)), 1.0)
-    rbar = plist.sum_sym(np.where(inside, plist.r, 0.0)) / count
+    inside, r, r2, a, b = plist.inside, plist.r, plist.r2, plist.a, plist.b
+    count = np.maximum(plist.sum_sym(plist.blockwise(0, lambda s: inside[s].astype(float))),
+                       1.0)
+    rbar = plist.sum_sym(plist.blockwise(0, lambda s: np.where(inside[s], r[s], 0.0))) / count
     alpha = float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v), initial=0.0))) * dt
-    r3 = plist.r2 * plist.r
-    inv_r3 = np.divide(1.0, r3, out=np.zeros_like(r3), where=inside & (r3 > 0))
-    ca = np.take(rbar, plist.a) ** 2 * inv_r3
-    cb = -np.take(rbar, plist.b[:n_ff]) ** 2 * inv_r3[:n_ff]
+
+    def inv_r3_ab(s: slice) -> np.ndarray:
+        r3 = r2[s] * r[s]
+        return np.divide(1.0, r3, out=np.zeros_like(r3), where=inside[s] & (r3 > 0))
+
+    inv_r3 = plist.blockwise(0, inv_r3_ab)
     out = np.empty((plist.n_fluid, 2))
     for c, d in enumerate((plist.dx, plist.dy)):
-        out[:, c] = plist.scatter(ca * d, cb * d[:n_ff])
+        out[:, c] = plist.scatter(
+            plist.blockwise(1, lambda s, d=d: np.take(rbar, a[s]) ** 2 * inv_r3[s] * d[s]),
+            plist.blockwise(2, lambda s, d=d: -np.take(rbar, b[s]) ** 2 * inv_r3[s] * d[s],
+                            stop=plist.n_ff))
     return C * alpha * out
 
 

@@ -364,3 +364,53 @@ def test_constant_gathers_are_read_only():
     with pytest.raises(ValueError):
         g[0] = 1.0
     assert st.plist.at_b(st.rho.copy()).flags.writeable  # not a constant: computed afresh
+
+
+# --------------------------------------------------------------------------- blocks
+@pytest.mark.parametrize("sides, two_phase, extra", [
+    ("no_slip", False, {"shifting": "fickian"}),
+    ("no_slip", True, {"shifting": "fickian"}),
+    ("free_slip", False, {"pressure_gradient": "symmetric", "shifting": "xu"}),
+    ("periodic", True, {"pressure_gradient": "harmonic", "divergence_weight": "mass",
+                        "shifting": "xu"}),
+])
+def test_blocked_pair_loops_give_the_same_steps_to_the_bit(sides, two_phase, extra):
+    """Above ``PairList.block_pairs`` pairs the per-step pair loops run block by block
+    into buffers kept between steps (no fresh pair-sized arrays at 10^6 particles): the
+    steps, with a neighbour search among them and shifting, are bit-identical to one
+    block, and the buffers are the same arrays from one step to the next."""
+    setup = _setup(sides=sides, two_phase=two_phase)
+    out = {}
+    for block in (None, 607):
+        st = _stepper(setup, dt=5e-3, neighbour_skin=0.1, warm_start=1, **extra)
+        if block is not None:
+            st.plist.block_pairs = block
+        state = State(x=setup.x.copy(), v=setup.v.copy(), p=np.zeros(setup.n))
+        reps, ids = [], []
+        for _ in range(5):
+            reps.append(st.step(state))
+            ids.append((id(st.plist.W), id(st.plist.gx), st.plist.n_builds))
+        out[block] = (state, reps, ids, st.plist)
+    (s1, r1, _, pl1), (sb, rb, idsb, plb) = out[None], out[607]
+    assert len(plb.blocks()) > 10 and len(pl1.blocks()) == 1
+    assert plb.n_builds > 1  # a search happened between the steps
+    for k in ("x", "v", "p"):
+        assert np.array_equal(getattr(s1, k), getattr(sb, k)), k
+    for a, b in zip(r1, rb, strict=True):
+        for k in ("divergence_before", "divergence_after", "density_error",
+                  "solver_iterations", "n_pairs"):
+            assert getattr(a, k) == getattr(b, k), k
+    # with blocks, the geometry lives in the same arrays between searches
+    same = [idsb[k][:2] == idsb[k + 1][:2] for k in range(4) if idsb[k][2] == idsb[k + 1][2]]
+    assert same and all(same)
+
+
+def test_blockwise_rejects_an_unknown_scratch_slot():
+    setup = _setup(400)
+    h = 1.3 * setup.dx
+    pl = PairList(setup.bounds, setup.sides, registry.create("kernels", "cubic_spline"), h)
+    pl.update(setup.x)
+    pl.block_pairs = 100
+    with pytest.raises(ValueError, match="accepted: 0 to 2"):
+        pl.blockwise(3, lambda s: pl.W[s])
+    assert np.array_equal(pl.blockwise(2, lambda s: 2.0 * pl.W[s]), 2.0 * pl.W)

@@ -514,7 +514,9 @@ def _laplacian_fused_assembly(lap: Laplacian, case) -> list[Item]:
     :class:`~sphlab.neighbours.PairList`, which calls ``pair_coefficients`` on pair views
     and never ``assemble``) gives the same K = -diag(w) L as ``assemble`` on directed
     pairs: with two phases, and with the symmetric-pair shortcut the stepper takes for a
-    ``symmetric`` Laplacian at uniform density."""
+    ``symmetric`` Laplacian at uniform density. A ``pairwise`` Laplacian must also give
+    the same K when its coefficients are evaluated on blocks of pairs (as the step does
+    above ``PairList.block_pairs`` pairs)."""
     from ..neighbours import PairList
     from ..operators import assemble_ppe
 
@@ -545,6 +547,11 @@ def _laplacian_fused_assembly(lap: Laplacian, case) -> list[Item]:
         wdev = float(np.max(np.abs(w - system.row_weights) / system.row_weights))
         items.append(Item(f"{label}: max |K_fused - K| / max |K| (and row weights)",
                           max(dev, wdev), ROUNDING_BOUND * 100))
+        if lap.pairwise:  # declared: coefficients evaluated on blocks of pairs agree
+            plist.block_pairs = max(plist.n_pairs // 7, 1)
+            K_blocks, _ = assemble_ppe(plist, lap, m, rho, symmetric_pairs=sym)
+            items.append(Item(f"{label}, pairwise: max |K_blocks - K_fused| / max |K|",
+                              float(abs(K_blocks - K).max()) / scale, ROUNDING_BOUND))
     return items
 
 
