@@ -280,8 +280,10 @@ class PairList:
     so the results are the same to the bit (test).
     """
 
-    #: candidates per block of the per-step pair loops (2 MiB of float64 temporaries)
-    block_pairs: int = 2**18
+    #: candidates per block of the per-step pair loops: 256 KiB of float64 temporaries,
+    #: which stay in a core's L2 cache (2^15 against 2^16 / 2^18 / 2^20 at 10^6
+    #: particles: 2.67 / 2.71 / 3.02 / 3.43 s a step; at 14k no difference)
+    block_pairs: int = 2**15
     #: scratch buffers for :meth:`blockwise` (operators use slots 0, 1, 2)
     n_scratch: int = 3
 
