@@ -37,6 +37,7 @@ class CubicSpline(Kernel):
 
     description = "cubic B-spline M4 (support 2h)"
     support = 2.0
+    compiled_form = "cubic_spline"  # sphlab.pairloops has this formula compiled
 
     def __init__(self) -> None:
         pass
@@ -79,6 +80,7 @@ class QuinticSpline(Kernel):
 
     description = "quintic B-spline M6 (support 3h)"
     support = 3.0
+    compiled_form = "quintic_spline"  # sphlab.pairloops has this formula compiled
 
     def __init__(self) -> None:
         pass
@@ -111,6 +113,7 @@ class WendlandC2(Kernel):
 
     description = "Wendland C2 (support 2h)"
     support = 2.0
+    compiled_form = "wendland_c2"  # sphlab.pairloops has this formula compiled
 
     def __init__(self) -> None:
         pass
@@ -140,6 +143,7 @@ class WendlandC4(Kernel):
 
     description = "Wendland C4 (support 2h)"
     support = 2.0
+    compiled_form = "wendland_c4"  # sphlab.pairloops has this formula compiled
 
     def __init__(self) -> None:
         pass

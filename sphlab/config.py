@@ -91,6 +91,17 @@ class NumericsCfg(_Strict):
     viscosity_eta: float = Field(0.01, ge=0.0, description="eta^2 = viscosity_eta h^2")
     geometry: Literal["predicted", "current"] = "predicted"
     two_phase: Literal["auto", "always"] = "auto"
+    pair_backend: Literal["auto", "numpy", "numba"] = Field(
+        "auto", description="the fused step's pair loops: numba (compiled, pip install "
+        "'sphlab[fast]'), numpy, or auto (numba when installed); equal to round-off")
+
+    @field_validator("pair_backend")
+    @classmethod
+    def _backend_installed(cls, v: str) -> str:
+        from .pairloops import resolve
+
+        resolve(v)  # 'numba' without numba installed: the message names the way out
+        return v
 
 
 class ShiftingCfg(_Strict):

@@ -73,6 +73,10 @@ class Kernel(Plugin):
     dim: ClassVar[int] = 2
     #: whether d2W_dr2 is implemented (needed by the kernel-second-derivative Laplacian)
     has_second_derivative: ClassVar[bool] = True
+    #: name of the formula in sphlab.pairloops that equals this kernel (built-ins only;
+    #: read from the class itself, never inherited, so a subclass that redefines W falls
+    #: back to its own numpy W_and_dW_dr)
+    compiled_form: ClassVar[str | None] = None
 
     def radius(self, h: float) -> float:
         """Support radius support * h (length)."""

@@ -16,6 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
+from . import pairloops
 from .interfaces import Kernel, Side
 
 SIDES = ("left", "right", "bottom", "top")
@@ -272,6 +273,10 @@ class PairList:
     Per-step arrays over the candidates: dx, dy (r_ab = x_a - x_b), r2, r, W, F
     (= W'(r)/r), gx, gy (grad_a W_ab), ``inside`` (r < r_c).
 
+    **Backends.** ``backend="numba"`` runs the geometry (built-in kernels) and the
+    operators of ``sphlab.operators`` as compiled loops, one pass over the pairs each
+    (:mod:`sphlab.pairloops`), into the same buffers; ``numpy`` as below.
+
     **Blocks.** Above ``block_pairs`` candidates the per-step pair loops run block by
     block into buffers kept from one step to the next (:meth:`blockwise`): each
     pair-sized temporary of numpy would otherwise be a fresh ``mmap`` of ~100 MB at
@@ -289,9 +294,12 @@ class PairList:
 
     def __init__(self, bounds: tuple[float, float, float, float], sides: dict[str, Side],
                  kernel: Kernel, h: float, skin: float = 0.0,
-                 ghost_velocity: str = "wall") -> None:
+                 ghost_velocity: str = "wall", backend: str = "numpy") -> None:
         if skin < 0:
             raise ValueError(f"skin must be >= 0, got {skin}")
+        #: ``numpy`` or ``numba`` (sphlab.pairloops): how the per-step pair loops run
+        self.backend = pairloops.resolve(backend)
+        self._kernel_code = pairloops.kernel_code(kernel)
         self.bounds = bounds
         self.sides = sides
         self.kernel = kernel
@@ -429,7 +437,13 @@ class PairList:
             ys = np.concatenate([ys, self.sign[:, 1] * ys[src] + self.shift[:, 1]])
         self.x_all = (xs, ys)
         blocks = self.blocks()
-        if len(blocks) == 1:
+        if self.backend == "numba" and self._kernel_code >= 0:  # one compiled pass
+            values = tuple(self.buffer(k, bool if k == "inside" else float)
+                           for k in self._GEOMETRY)
+            pairloops.geometry(xs, ys, self.a, self.b, self.r_c**2, self.h,
+                               self._kernel_code, float(self.kernel._sigma(self.h)),
+                               *values)
+        elif len(blocks) == 1:
             values = self._geometry(xs, ys, blocks[0])
         else:  # into the buffers of this search, block by block
             values = tuple(self.buffer(k, bool if k == "inside" else float)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from . import pairloops as _nb
 from .neighbours import PairList, Pairs, PairView
 
 DIVERGENCE_WEIGHTS = ("volume", "mass")
@@ -100,6 +101,9 @@ def divergence_pairs(plist: PairList, v_xy: tuple[np.ndarray, np.ndarray],
     (m/rho or m); ``uniform``: w is the same for every particle.
     """
     vx, vy, gx, gy = *v_xy, plist.gx, plist.gy
+    if plist.backend == "numba":
+        return _nb.divergence(plist.a, plist.b, plist.src_b, plist.n_ff, gx, gy, vx, vy,
+                              np.asarray(w, dtype=float), uniform, plist.n_fluid)
     d = plist.blockwise(0, lambda s: _difference(plist, vx, s) * gx[s]
                         + _difference(plist, vy, s) * gy[s])
     if uniform:
@@ -116,6 +120,8 @@ def gradient_pairs(plist: PairList, q: np.ndarray, V: np.ndarray,
     q and V per fluid particle (images carry their source's value); c_ij = 1 unless a
     symmetric ``pair_weight`` is given (e.g. 2/(rho_i + rho_j))."""
     src_b, a = plist.src_b, plist.a
+    if plist.backend == "numba":
+        return _gradient_nb(plist, src_b, q, V, uniform, pair_weight)
     if pair_weight is None:
         dq = plist.blockwise(0, lambda s: np.take(q, src_b[s]) - np.take(q, a[s]))
     else:
@@ -128,8 +134,19 @@ def gradient_of_points(plist: PairList, q_all: np.ndarray, V: np.ndarray,
                        uniform: bool = False) -> np.ndarray:
     """As :func:`gradient_pairs` for a field given at every point (fluid then images),
     e.g. a velocity component whose ghosts carry the wall velocity, shape (N, 2)."""
+    if plist.backend == "numba":
+        return _gradient_nb(plist, plist.b, q_all, V, uniform, None)
     dq = plist.blockwise(0, lambda s: _difference(plist, q_all, s))
     return _gradient_of_differences(plist, dq, V, uniform)
+
+
+def _gradient_nb(plist: PairList, q_end: np.ndarray, q: np.ndarray, V: np.ndarray,
+                 uniform: bool, pair_weight: np.ndarray | None) -> np.ndarray:
+    weighted = pair_weight is not None
+    return _nb.gradient(plist.a, plist.b, q_end, plist.src_b, plist.n_ff, plist.gx,
+                        plist.gy, np.asarray(q, dtype=float), np.asarray(V, dtype=float),
+                        pair_weight if weighted else np.empty(0), weighted, uniform,
+                        plist.n_fluid)
 
 
 def _gradient_of_differences(plist: PairList, dq: np.ndarray, V: np.ndarray,
@@ -154,6 +171,9 @@ def gradient_symmetric_pairs(plist: PairList, p: np.ndarray, m: np.ndarray,
     """(1/rho grad p)_i = sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) grad_W, shape (N, 2)."""
     p_rho2 = p / rho**2
     a, src_b = plist.a, plist.src_b
+    if plist.backend == "numba":
+        return _nb.gradient_symmetric(a, plist.b, src_b, plist.n_ff, plist.gx, plist.gy,
+                                      p_rho2, np.asarray(m, dtype=float), plist.n_fluid)
     c = plist.blockwise(0, lambda s: np.take(p_rho2, a[s]) + np.take(p_rho2, src_b[s]))
     m_b, m_a = plist.at_b(m), plist.at_a_ff(m)
     out = np.empty((plist.n_fluid, 2))
@@ -171,6 +191,11 @@ def morris_viscosity_pairs(plist: PairList, v_xy: tuple[np.ndarray, np.ndarray],
     sum_j m_j (mu_i + mu_j) (r_ij . grad_W) v_ij / (rho_i rho_j (|r_ij|^2 + eta^2));
     m, rho, mu per fluid particle."""
     r2, F = plist.r2, plist.F
+    if plist.backend == "numba":
+        k0 = 2.0 * mu[0] * m[0] / rho[0] ** 2 if uniform else 0.0
+        return _nb.morris(plist.a, plist.b, plist.src_b, plist.n_ff, F, r2, eta2,
+                          v_xy[0], v_xy[1], *(np.asarray(q, dtype=float) for q in (m, rho, mu)),
+                          uniform, k0, plist.n_fluid)
     out = np.empty((plist.n_fluid, 2))
     # f = (r_ij . grad_W) / (|r_ij|^2 + eta^2) times the pair's viscosity factor
     if uniform:
@@ -234,6 +259,11 @@ def assemble_ppe(plist: PairList, laplacian, m: np.ndarray, rho: np.ndarray,
         return c * inside[:stop]
 
     c_f = coefficients(0, reverse=False)
+    if plist.backend == "numba":
+        c_r = c_f[:n_ff] if symmetric_pairs else coefficients(2, reverse=True)
+        data = _nb.ppe_data(a, b, n_ff, plist.slot_a, plist.slot_b, plist.slot_diag,
+                            plist.indptr, c_f, c_r, w, nnz)
+        return plist.matrix(data), w
     data = np.bincount(plist.slot_a, minlength=nnz + 1,
                        weights=plist.blockwise(1, lambda s: -np.take(w, a[s]) * c_f[s]))
     c_r = c_f[:n_ff] if symmetric_pairs else coefficients(2, reverse=True)

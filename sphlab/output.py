@@ -20,9 +20,12 @@ def versions() -> dict[str, str]:
     import pyamg
     import scipy
 
+    from . import pairloops
+
     return {"sphlab_version": __version__, "numpy_version": np.__version__,
             "scipy_version": scipy.__version__, "pyamg_version": pyamg.__version__,
-            "xarray_version": xr.__version__, "netcdf4_version": netCDF4.__version__}
+            "xarray_version": xr.__version__, "netcdf4_version": netCDF4.__version__,
+            "numba_version": pairloops.numba.__version__ if pairloops.available() else ""}
 
 
 def _attr(value: Any) -> Any:
@@ -120,6 +123,7 @@ def run_dataset(sim, partial: bool = False) -> xr.Dataset:
         "wall_seconds": float(getattr(sim, "wall_seconds", 0.0)),
         "median_step_seconds": float(np.median(steps)) if steps.size else 0.0,
         "two_phase_path": int(not sim.stepper.uniform),
+        "pair_backend": str(sim.stepper.plist.backend),
     }
     for group, obj in (("kernel", sim.kernel), ("laplacian", sim.laplacian),
                        ("solver", sim.solver), ("scene", sim.scene)):

@@ -102,6 +102,7 @@ def numerics_from(cfg: RunConfig) -> Numerics:
                     pressure_gradient=n.pressure_gradient, ghost_velocity=n.ghost_velocity,
                     boundary_layer=n.boundary_layer, viscosity_eta=n.viscosity_eta,
                     geometry=n.geometry, two_phase=n.two_phase,
+                    pair_backend=n.pair_backend,
                     shifting=cfg.shifting.method,
                     shifting_coefficient=cfg.shifting.coefficient)
 

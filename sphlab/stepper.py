@@ -23,6 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import operators as op
+from . import pairloops
 from .interfaces import Kernel, Laplacian, SceneSetup, Solver
 from .neighbours import Images, PairList, Pairs, build_pairs, make_images
 
@@ -74,6 +75,9 @@ class Numerics:
     #: initial guess of the pressure solve: 0 = zero, 1 = the previous pressure, k > 1 =
     #: the Galerkin projection of the new system onto the last k pressures (Fischer 1998)
     warm_start: int = 3
+    #: the fused path's pair loops: ``numba`` (compiled, one pass per operator),
+    #: ``numpy``, or ``auto`` (numba when installed); the same results to round-off
+    pair_backend: str = "auto"
 
 
 @dataclass
@@ -144,7 +148,8 @@ class ISPHStepper:
             raise ValueError(f"pair_path {self.num.pair_path!r}; accepted: fused, reference")
         self.plist = PairList(setup.bounds, setup.sides, kernel, self.h,
                               skin=self.num.neighbour_skin * self.h,
-                              ghost_velocity=self.num.ghost_velocity)
+                              ghost_velocity=self.num.ghost_velocity,
+                              backend=pairloops.resolve(self.num.pair_backend))
         self.plist.set_constants(self.m, self.rho, self.mu, self.V)
         self._last_pairs: Pairs | None = None
         self._last_from_plist = False

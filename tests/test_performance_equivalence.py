@@ -382,7 +382,8 @@ def test_blocked_pair_loops_give_the_same_steps_to_the_bit(sides, two_phase, ext
     setup = _setup(sides=sides, two_phase=two_phase)
     out = {}
     for block in (None, 607):
-        st = _stepper(setup, dt=5e-3, neighbour_skin=0.1, warm_start=1, **extra)
+        st = _stepper(setup, dt=5e-3, neighbour_skin=0.1, warm_start=1,
+                      pair_backend="numpy", **extra)
         if block is not None:
             st.plist.block_pairs = block
         state = State(x=setup.x.copy(), v=setup.v.copy(), p=np.zeros(setup.n))

@@ -1,0 +1,225 @@
+"""Compiled pair loops of the fused step (optional: numba, ``pip install 'sphlab[fast]'``).
+
+One pass over the undirected pairs (a, b) of a :class:`sphlab.neighbours.PairList` per
+operator, each pair's contribution added to both ends as it is computed, instead of
+numpy's one pass per arithmetic operation and two sparse incidence products. The
+formulas are those of ``sphlab.operators`` (``*_pairs``) term by term, in the same
+order of operations (no fast-math), so a pair's value is the same to the bit; the sums
+over a particle's pairs are added in another order, so results agree with the numpy
+backend to round-off (tests/test_pairloops.py).
+
+Symbols: a fluid, b fluid (the first ``n_ff`` pairs, both ends receive) or an image
+(only a receives); ``src_b`` the fluid source of b; arrays indexed by b cover fluid
+particles and images, those indexed by ``src_b`` fluid particles only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+try:  # pragma: no cover - depends on the environment
+    import numba
+    from numba import njit
+except ImportError:  # pragma: no cover
+    numba = None
+
+#: pair backends a config may ask for (``numerics.pair_backend``)
+BACKENDS = ("auto", "numpy", "numba")
+#: built-in kernels with a compiled form, by their ``compiled_form`` class attribute
+KERNEL_CODES = {"cubic_spline": 0, "quintic_spline": 1, "wendland_c2": 2, "wendland_c4": 3}
+
+
+def available() -> bool:
+    """Whether numba is installed."""
+    return numba is not None
+
+
+def resolve(backend: str) -> str:
+    """The backend ``auto`` / ``numpy`` / ``numba`` stands for here (ValueError when
+    numba is asked for and not installed)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"pair_backend {backend!r}; accepted: {', '.join(BACKENDS)}")
+    if backend == "numba" and not available():
+        raise ValueError("pair_backend 'numba': numba is not installed (pip install "
+                         "'sphlab[fast]'); accepted here: auto, numpy")
+    if backend == "auto":
+        return "numba" if available() else "numpy"
+    return backend
+
+
+def kernel_code(kernel) -> int:
+    """The compiled form of a kernel: its class's own ``compiled_form`` (not inherited:
+    a subclass that redefines W must declare it again), -1 for none."""
+    return KERNEL_CODES.get(type(kernel).__dict__.get("compiled_form"), -1)
+
+
+def version() -> str:
+    return f"numba {numba.__version__}" if available() else "numpy"
+
+
+if numba is not None:
+    _jit = njit(cache=True, nogil=True)
+
+    @_jit
+    def _kernel(code, r, h, sigma):
+        """(W, dW/dr) of the built-in kernel ``code`` at r, as plugins/kernels.py."""
+        q = r / h
+        if code == 0:  # cubic spline M4
+            a = max(2.0 - q, 0.0)
+            b = max(1.0 - q, 0.0)
+            a2 = a * a
+            b2 = b * b
+            return (sigma * (0.25 * a2 * a - b2 * b),
+                    sigma / h * (-0.75 * a2 + 3.0 * b2))
+        if code == 1:  # quintic spline M6
+            a = max(3.0 - q, 0.0)
+            b = max(2.0 - q, 0.0)
+            c = max(1.0 - q, 0.0)
+            a4 = a * a * a * a
+            b4 = b * b * b * b
+            c4 = c * c * c * c
+            return (sigma * (a4 * a - 6.0 * (b4 * b) + 15.0 * (c4 * c)),
+                    sigma / h * (-5.0 * a4 + 30.0 * b4 - 75.0 * c4))
+        s = max(1.0 - 0.5 * q, 0.0)
+        s3 = s * s * s
+        if code == 2:  # Wendland C2
+            return (sigma * (s3 * s) * (2.0 * q + 1.0), sigma / h * (-5.0 * q * s3))
+        s5 = s3 * s * s  # Wendland C4
+        return (sigma * (s5 * s) * (35.0 / 12.0 * q * q + 3.0 * q + 1.0),
+                sigma / h * (-(14.0 / 3.0) * q * s5 * (1.0 + 2.5 * q)))
+
+    @_jit
+    def geometry(xs, ys, a, b, r_c2, h, code, sigma, dx, dy, r2, inside, r, W, F, gx, gy):
+        """PairList geometry of every candidate pair, into the given arrays."""
+        for k in range(a.shape[0]):
+            i = a[k]
+            j = b[k]
+            ddx = xs[i] - xs[j]
+            ddy = ys[i] - ys[j]
+            rr2 = ddx * ddx + ddy * ddy
+            rr = np.sqrt(rr2)
+            dx[k] = ddx
+            dy[k] = ddy
+            r2[k] = rr2
+            r[k] = rr
+            ins = rr2 < r_c2
+            inside[k] = ins
+            # evaluated for every candidate and masked (no branch: as the numpy path)
+            one = 1.0 if ins else 0.0
+            w, dw = _kernel(code, rr, h, sigma)
+            w = w * one
+            f = (dw / rr if rr > 0.0 else 0.0) * one
+            W[k] = w
+            F[k] = f
+            gx[k] = ddx * f
+            gy[k] = ddy * f
+
+    @_jit
+    def divergence(a, b, src_b, n_ff, gx, gy, vx, vy, w, uniform, n):
+        """sum_j w_j (v_j - v_i) . grad_W to both ends (w[0] times the sum if uniform)."""
+        out = np.zeros(n)
+        for k in range(a.shape[0]):
+            i = a[k]
+            j = b[k]
+            d = (vx[j] - vx[i]) * gx[k] + (vy[j] - vy[i]) * gy[k]
+            if uniform:
+                out[i] += d
+                if k < n_ff:
+                    out[j] += d
+            else:
+                out[i] += w[src_b[k]] * d
+                if k < n_ff:
+                    out[j] += w[i] * d
+        if uniform:
+            out *= w[0]
+        return out
+
+    @_jit
+    def gradient(a, b, q_end, src_b, n_ff, gx, gy, q, V, pair_weight, weighted, uniform, n):
+        """sum_j V_j c_ij (q_j - q_i) grad_W to both ends, shape (n, 2); q at the b end is
+        ``q[q_end[k]]`` (q_end = src_b for a per-particle q, b for a per-point one)."""
+        out = np.zeros((n, 2))
+        for k in range(a.shape[0]):
+            i = a[k]
+            dq = q[q_end[k]] - q[i]
+            if weighted:
+                dq = dq * pair_weight[k]
+            if uniform:
+                ex = dq * gx[k]
+                ey = dq * gy[k]
+                out[i, 0] += ex
+                out[i, 1] += ey
+                if k < n_ff:
+                    out[b[k], 0] += ex
+                    out[b[k], 1] += ey
+            else:
+                vb = V[src_b[k]] * dq
+                out[i, 0] += vb * gx[k]
+                out[i, 1] += vb * gy[k]
+                if k < n_ff:
+                    va = V[i] * dq
+                    out[b[k], 0] += va * gx[k]
+                    out[b[k], 1] += va * gy[k]
+        if uniform:
+            out *= V[0]
+        return out
+
+    @_jit
+    def gradient_symmetric(a, b, src_b, n_ff, gx, gy, p_rho2, m, n):
+        """sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) grad_W, shape (n, 2)."""
+        out = np.zeros((n, 2))
+        for k in range(a.shape[0]):
+            i = a[k]
+            c = p_rho2[i] + p_rho2[src_b[k]]
+            cb = m[src_b[k]] * c
+            out[i, 0] += cb * gx[k]
+            out[i, 1] += cb * gy[k]
+            if k < n_ff:
+                ca = -m[i] * c
+                out[b[k], 0] += ca * gx[k]
+                out[b[k], 1] += ca * gy[k]
+        return out
+
+    @_jit
+    def morris(a, b, src_b, n_ff, F, r2, eta2, vx, vy, m, rho, mu, uniform, k0, n):
+        """Morris et al. (1997) viscous acceleration, shape (n, 2)."""
+        out = np.zeros((n, 2))
+        for k in range(a.shape[0]):
+            i = a[k]
+            j = b[k]
+            ux = -(vx[j] - vx[i])
+            uy = -(vy[j] - vy[i])
+            if uniform:
+                f = F[k] * r2[k] / (r2[k] + eta2) * k0
+                out[i, 0] += ux * f
+                out[i, 1] += uy * f
+                if k < n_ff:
+                    out[j, 0] -= ux * f
+                    out[j, 1] -= uy * f
+            else:
+                s = src_b[k]
+                f = F[k] * r2[k] / (r2[k] + eta2) * ((mu[i] + mu[s]) / (rho[i] * rho[s]))
+                fb = m[s] * f
+                out[i, 0] += fb * ux
+                out[i, 1] += fb * uy
+                if k < n_ff:
+                    fa = -m[i] * f
+                    out[j, 0] += fa * ux
+                    out[j, 1] += fa * uy
+        return out
+
+    @_jit
+    def ppe_data(a, b, n_ff, slot_a, slot_b, slot_diag, indptr, c_f, c_r, w, nnz):
+        """Data of K = -diag(w) L in the pair list's CSR pattern, diagonal minus the row
+        sum."""
+        data = np.zeros(nnz + 1)
+        for k in range(a.shape[0]):
+            data[slot_a[k]] += -w[a[k]] * c_f[k]
+        for k in range(n_ff):
+            data[slot_b[k]] -= w[b[k]] * c_r[k]
+        for i in range(indptr.shape[0] - 1):
+            s = 0.0
+            for e in range(indptr[i], indptr[i + 1]):
+                s += data[e]
+            data[slot_diag[i]] = -s
+        return data[:nnz]
