@@ -6,7 +6,8 @@
 
 Part ``compare``: the vortex spin-down at 14,273 particles (lattice placement, cubic
 spline, h/dx 1.3, cleary_monaghan, rtol 1e-8, no-slip ghost walls, dt 0.001): the sphlab
-step with pyamg_rs and forward/backward sweeps (the configs' solver), pyamg_rs symmetric,
+step with pyamg_rs and forward/backward sweeps (the configs' solver; pair loops compiled by
+numba when installed, and the same step on the numpy pair loops), pyamg_rs symmetric,
 pyamg_cg with and without a filtered hierarchy, and the straightforward step of
 benchmarks/baseline_step.py, stepped in turn in
 one process (so machine noise hits all of them alike). Reported: median and mean wall
@@ -50,15 +51,19 @@ VARIANTS = {
     "pyamg_cg": {"name": "pyamg_cg"},
     "pyamg_cg_drop0.1": {"name": "pyamg_cg", "hierarchy_drop": 0.1},
     "pyamg_rs": {"name": "pyamg_rs"},
+    "pyamg_rs_fb_numpy": {"name": "pyamg_rs", "sweep": "forward_backward"},
 }
+#: numerics of a variant other than the defaults (pair_backend auto: numba when installed)
+NUMERICS = {"pyamg_rs_fb_numpy": {"pair_backend": "numpy"}}
 
 
-def _simulation(n: int, solver: dict, dt: float = 1e-3, t_end: float = 100.0):
+def _simulation(n: int, solver: dict, dt: float = 1e-3, t_end: float = 100.0,
+                numerics: dict | None = None):
     from sphlab.config import resolve
     from sphlab.simulation import Simulation
 
     cfg = resolve({"scene": {"name": "vortex_spindown", "placement": "lattice"},
-                   "solver": dict(solver)},
+                   "solver": dict(solver), "numerics": dict(numerics or {})},
                   {"particles.n": n, "time.t_end": t_end, "time.dt": dt})
     return Simulation(cfg)
 
@@ -83,7 +88,7 @@ def compare(repeats: int, warmup: int = 5) -> dict:
 
     from sphlab.stepper import blas_threads
 
-    sims = {k: _simulation(N_CHAPTER, v) for k, v in VARIANTS.items()}
+    sims = {k: _simulation(N_CHAPTER, v, numerics=NUMERICS.get(k)) for k, v in VARIANTS.items()}
     setup = next(iter(sims.values())).setup
     base = from_setup(setup, next(iter(sims.values())).h, 1e-3)
     bstate = [setup.x.copy(), setup.v.copy(), np.zeros(setup.n)]
@@ -129,6 +134,7 @@ def compare(repeats: int, warmup: int = 5) -> dict:
     res["searches"] = {k: int(s.stepper.plist.n_builds) for k, s in sims.items()}
     res["hierarchies"] = {k: int(getattr(s.solver, "n_builds", -1)) for k, s in sims.items()}
     res["steps"] = warmup + repeats
+    res["backends"] = {k: s.stepper.plist.backend for k, s in sims.items()}
     return res
 
 
@@ -140,7 +146,7 @@ def child(n: int, steps: int, warmup: int, solver: str, jacobi: bool) -> dict:
     from sphlab.stepper import blas_threads
 
     t0 = time.perf_counter()
-    sim = _simulation(n, VARIANTS[solver], dt=cfl_dt(n))
+    sim = _simulation(n, VARIANTS[solver], dt=cfl_dt(n), numerics=NUMERICS.get(solver))
     st = sim.stepper
     build = time.perf_counter() - t0
     systems = []
@@ -160,6 +166,9 @@ def child(n: int, steps: int, warmup: int, solver: str, jacobi: bool) -> dict:
             wall.append(rep.step_seconds)
             its.append(rep.solver_iterations)
             ph.append(_phases(rep))
+    # the peak of the run itself (searches, steps), before the cold solves below build
+    # hierarchies of their own
+    rss_steps = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     K, f, null = systems[0]
     cold = {}
     with blas_threads(1):
@@ -177,7 +186,8 @@ def child(n: int, steps: int, warmup: int, solver: str, jacobi: bool) -> dict:
             "iterations": its, "phases": ph, "cold": cold,
             "searches": int(st.plist.n_builds), "steps": warmup + steps,
             "pairs": int(st.plist.n_pairs), "nnz": int(st.plist.n_nz),
-            "peak_rss_bytes": int(ru.ru_maxrss) * 1024}
+            "backend": st.plist.backend,
+            "peak_rss_bytes": int(ru.ru_maxrss) * 1024, "peak_rss_steps_bytes": int(rss_steps)}
 
 
 def scaling(sizes: list[int], steps: int, warmup: int, solver: str) -> list[dict]:
@@ -228,7 +238,8 @@ def report(cmp: dict | None, scal: list[dict] | None, solver: str) -> None:
                   + f"  {r['iterations']:.1f}")
         print(f"baseline with default BLAS threads, one step: "
               f"{cmp['baseline_default_threads_one_step'] * 1e3:.0f} ms; neighbour "
-              f"searches {cmp['searches']}, AMG hierarchies {cmp['hierarchies']}")
+              f"searches {cmp['searches']}, AMG hierarchies {cmp['hierarchies']}; pair "
+              f"loops {cmp['backends']}")
         ds = ds.assign_coords(variant=names, phase=list(PHASES))
         for key in ("median_wall", "mean_wall", "median_cpu", "mean_cpu", "iterations"):
             ds[f"compare_{key}"] = ("variant", [cmp[k][key] for k in names])
@@ -242,7 +253,9 @@ def report(cmp: dict | None, scal: list[dict] | None, solver: str) -> None:
             if v.startswith("compare_") and v != "compare_iterations":
                 ds[v].attrs["units"] = "s"
         ds["compare_iterations"].attrs["units"] = "1"
-        ds.attrs["compare_speedup_median_wall"] = b / cmp["pyamg_cg"]["median_wall"]
+        ds["compare_pair_backend"] = ("variant", [cmp["backends"].get(k, "numpy (baseline)")
+                                                  for k in names])
+        ds.attrs["compare_speedup_median_wall"] = b / cmp["pyamg_rs_fb"]["median_wall"]
         ds.attrs["baseline_default_threads_one_step_s"] = \
             cmp["baseline_default_threads_one_step"]
     if scal:
@@ -256,18 +269,22 @@ def report(cmp: dict | None, scal: list[dict] | None, solver: str) -> None:
         amg_c = np.array([d["cold"]["amg"] for d in scal], float)
         jac = np.array([d["cold"].get("jacobi", np.nan) for d in scal], float)
         rss = np.array([d["peak_rss_bytes"] for d in scal], float)
-        print(f"\nScaling ({solver}); time per step includes amortised neighbour searches")
+        rss_steps = np.array([d.get("peak_rss_steps_bytes", np.nan) for d in scal], float)
+        print(f"\nScaling ({solver}, {scal[0].get('backend')} pair loops); time per step "
+              "includes amortised neighbour searches")
         phase = np.array([[np.mean([p[q] for p in d["phases"]]) for q in PHASES]
                           for d in scal])
         print(f"{'N':>10s} {'mean ms':>9s} {'cpu ms':>9s} {'us/part':>8s} {'AMG warm':>9s} "
-              f"{'AMG cold':>9s} {'Jacobi':>8s} {'RSS GiB':>8s} {'searches':>8s}  "
+              f"{'AMG cold':>9s} {'Jacobi':>8s} {'RSS GiB':>8s} {'run GiB':>8s} {'searches':>8s}  "
               + " ".join(f"{q:>10s}" for q in PHASES))
         for i, d in enumerate(scal):
             print(f"{int(n[i]):>10,d} {mean_wall[i] * 1e3:9.1f} {mean_cpu[i] * 1e3:9.1f} "
                   f"{mean_cpu[i] / n[i] * 1e6:8.2f} {amg_w[i]:9.1f} {amg_c[i]:9.0f} "
-                  f"{jac[i]:8.0f} {rss[i] / 2**30:8.2f} {d['searches']:>4d}/{d['steps']}    "
+                  f"{jac[i]:8.0f} {rss[i] / 2**30:8.2f} {rss_steps[i] / 2**30:8.2f} "
+                  f"{d['searches']:>4d}/{d['steps']}    "
                   + " ".join(f"{t * 1e3:10.1f}" for t in phase[i]))
-        print("(phases: mean wall ms per step)")
+        print("(phases: mean wall ms per step; RSS: peak of the process, the cold solves "
+              "included; run: peak before them, searches and steps only)")
         spread = (amg_c.max() - amg_c.min()) / amg_c.min()
         print(f"fitted exponent: time ~ N^{k_cpu:.3f} (CPU), N^{k_wall:.3f} (wall); "
               f"AMG-CG cold iterations spread {100 * spread:.0f}% over the range")
@@ -282,7 +299,10 @@ def report(cmp: dict | None, scal: list[dict] | None, solver: str) -> None:
         ds["jacobi_iterations_cold"] = ("n", jac, {"units": "1",
                                                    "long_name": "CG-Jacobi from zero"})
         ds["peak_rss_bytes"] = ("n", rss, {"units": "bytes"})
+        ds["peak_rss_steps_bytes"] = ("n", rss_steps, {
+            "units": "bytes", "long_name": "peak RSS before the cold solves (the run)"})
         ds.attrs["scaling_solver"] = solver
+        ds.attrs["scaling_pair_backend"] = str(scal[0].get("backend"))
         ds.attrs["scaling_exponent_cpu"] = k_cpu
         ds.attrs["scaling_exponent_wall"] = k_wall
         ds.attrs["amg_cold_iteration_spread"] = spread

@@ -272,7 +272,8 @@ def _kernel_compact_support(kernel: Kernel, case: dict) -> list[Item]:
 
 def _kernel_fused_values(kernel: Kernel, case: dict) -> list[Item]:
     """W_and_dW_dr (what the pair list calls) equals W and dW_dr, relative to their
-    maxima, on radii inside and outside the support."""
+    maxima, on radii inside and outside the support; a kernel declaring a
+    ``compiled_form`` gives the same W and F = W'(r)/r through sphlab.pairloops."""
     h = float(case["h"])
     r = kernel.radius(h) * np.linspace(0.0, 1.5, 301)
     W, dW = (np.asarray(a, dtype=float) for a in kernel.W_and_dW_dr(r, h))
@@ -282,7 +283,27 @@ def _kernel_fused_values(kernel: Kernel, case: dict) -> list[Item]:
     dev = max(float(np.max(np.abs(W - W_ref))) / max(float(np.max(np.abs(W_ref))), 1e-300),
               float(np.max(np.abs(dW - dW_ref))) / max(float(np.max(np.abs(dW_ref))),
                                                        1e-300))
-    return [Item("max relative |W_and_dW_dr - (W, dW_dr)|", dev, 1e-12)]
+    items = [Item("max relative |W_and_dW_dr - (W, dW_dr)|", dev, 1e-12)]
+    from .. import pairloops
+
+    code = pairloops.kernel_code(kernel)
+    if code >= 0 and pairloops.available():  # the compiled formula it declares
+        n = len(r)
+        xs = np.concatenate([np.zeros(1), r])
+        out = [np.empty(n, dtype=bool if k == "inside" else float) for k in
+               ("dx", "dy", "r2", "inside", "r", "W", "F", "gx", "gy")]
+        pairloops.geometry(xs, np.zeros(n + 1), np.zeros(n, dtype=np.intp),
+                           np.arange(1, n + 1), np.inf, h, code, float(kernel._sigma(h)),
+                           *out)
+        W_c, F_c = out[5], out[6]
+        F_ref = np.divide(dW_ref, r, out=np.zeros_like(r), where=r > 0)
+        dev_c = max(float(np.max(np.abs(W_c - W_ref))) / max(float(np.max(np.abs(W_ref))),
+                                                             1e-300),
+                    float(np.max(np.abs(F_c - F_ref))) / max(float(np.max(np.abs(F_ref))),
+                                                             1e-300))
+        items.append(Item(f"compiled form {kernel.compiled_form!r}: max relative |W, F - "
+                          "numpy|", dev_c, 1e-12))
+    return items
 
 
 def _kernel_radial_symmetry(kernel: Kernel, case: tuple[float, int]) -> list[Item]:
