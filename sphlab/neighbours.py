@@ -312,9 +312,10 @@ class PairList:
         self._constants: dict[int, np.ndarray] = {}  # see set_constants
         self._cache: dict[tuple, np.ndarray] = {}
         self._buffers: dict | None = None  # see buffer
+        self._S_a = self._S_b = None  # see S_a, S_b
 
     #: attributes of one search, and of one update (released before the next search)
-    _PER_BUILD = ("a", "b", "src_b", "S_a", "S_b", "indptr", "indices", "slot_a", "slot_b",
+    _PER_BUILD = ("a", "b", "src_b", "_S_a", "_S_b", "indptr", "indices", "slot_a", "slot_b",
                   "slot_diag", "sign", "shift", "_dir", "_buffers")
     _PER_STEP = ("x_all", "dx", "dy", "r2", "inside", "r", "W", "F", "gx", "gy")
 
@@ -363,11 +364,6 @@ class PairList:
         del order
         self.a, self.b = a, b
         self.src_b = images.src[b].astype(np.intp)
-        P = len(a)
-        ones = np.ones(P)
-        # incidence matrices: (S_a q)_i = sum over pairs with a = i, (S_b q)_i likewise
-        self.S_a = sp.csr_matrix((ones, (a, np.arange(P))), shape=(n, P))
-        self.S_b = sp.csr_matrix((ones[:n_ff], (b[:n_ff], np.arange(n_ff))), shape=(n, n_ff))
         self._build_pattern(n)
         self.sign = images.sign[n:]
         self.shift = images.shift[n:]
@@ -513,6 +509,25 @@ class PairList:
         return 2 * n_in_ff + n_in_fi, self.images.n_images
 
     # ------------------------------------------------------------- sums over pairs
+    @property
+    def S_a(self) -> sp.csr_matrix:
+        """Incidence matrix of the a ends, (n, P): (S_a q)_i = sum of q over the pairs
+        with a = i (built on first use after a search: the compiled loops need none)."""
+        if self._S_a is None:
+            P = self.n_pairs
+            self._S_a = sp.csr_matrix((np.ones(P), (self.a, np.arange(P))),
+                                      shape=(self.n_fluid, P))
+        return self._S_a
+
+    @property
+    def S_b(self) -> sp.csr_matrix:
+        """Incidence matrix of the b ends of the fluid-fluid pairs, (n, n_ff)."""
+        if self._S_b is None:
+            n_ff = self.n_ff
+            self._S_b = sp.csr_matrix((np.ones(n_ff), (self.b[:n_ff], np.arange(n_ff))),
+                                      shape=(self.n_fluid, n_ff))
+        return self._S_b
+
     def sum_sym(self, q: np.ndarray) -> np.ndarray:
         """Per fluid particle: sum of q over the pairs it is an end of (both ends get +q)."""
         return self.S_a @ q + self.S_b @ q[:self.n_ff]

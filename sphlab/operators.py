@@ -221,6 +221,9 @@ def summation_density_pairs(plist: PairList, m: np.ndarray, W0: float,
                             uniform: bool = False) -> np.ndarray:
     """rho_i = m_i W(0) + sum_j m_j W_ij (mass/length^2), images included."""
     W = plist.W
+    if plist.backend == "numba":
+        return m * W0 + _nb.density(plist.a, plist.b, plist.src_b, plist.n_ff, W,
+                                    np.asarray(m, dtype=float), uniform, plist.n_fluid)
     if uniform:
         return m * W0 + m[0] * plist.sum_sym(W)
     m_b, m_a = plist.at_b(m), plist.at_a_ff(m)

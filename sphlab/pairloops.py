@@ -223,3 +223,21 @@ if numba is not None:
                 s += data[e]
             data[slot_diag[i]] = -s
         return data[:nnz]
+
+    @_jit
+    def density(a, b, src_b, n_ff, W, m, uniform, n):
+        """sum_j m_j W_ij to both ends (m[0] times the sum if uniform)."""
+        out = np.zeros(n)
+        for k in range(a.shape[0]):
+            i = a[k]
+            if uniform:
+                out[i] += W[k]
+                if k < n_ff:
+                    out[b[k]] += W[k]
+            else:
+                out[i] += m[src_b[k]] * W[k]
+                if k < n_ff:
+                    out[b[k]] += m[i] * W[k]
+        if uniform:
+            out *= m[0]
+        return out

@@ -86,6 +86,7 @@ def test_compiled_operators_equal_numpy(sides, two_phase):
             r[f"grad{u}"] = op.gradient_pairs(pl, p, V, uniform=u)
             r[f"points{u}"] = op.gradient_of_points(pl, v_xy[0], V, uniform=u)
             r[f"visc{u}"] = op.morris_viscosity_pairs(pl, v_xy, m, rho, mu, 1e-4, uniform=u)
+            r[f"density{u}"] = op.summation_density_pairs(pl, V, 1.7, uniform=u)
         r["harmonic"] = op.gradient_pairs(pl, p, V, pair_weight=c_ab)
         r["symmetric"] = op.gradient_symmetric_pairs(pl, p, m, rho)
         for sym in ([True, False] if not two_phase else [False]):
@@ -96,6 +97,7 @@ def test_compiled_operators_equal_numpy(sides, two_phase):
     assert results["numpy"].keys() == results["numba"].keys()
     for k, a in results["numpy"].items():
         assert _close(a, results["numba"][k], 1e-13), k
+    assert pb._S_a is None and pb._S_b is None  # the compiled loops need no incidence sums
 
 
 @pytest.mark.parametrize("sides, two_phase, extra", SCENES)
