@@ -7,6 +7,8 @@ another order, so the operators and whole steps agree to round-off.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from sphlab_plugins.kernels import CubicSpline
@@ -142,3 +144,17 @@ def test_backend_names_are_checked(monkeypatch):
     with pytest.raises(config.ConfigError, match="pair_backend"):
         config.resolve({"scene": {"name": "vortex_spindown"},
                       "numerics": {"pair_backend": "numba"}})
+
+
+def test_cli_rejects_numba_when_it_is_missing(monkeypatch, tmp_path, capsys):
+    """Exit 2, the key and the way out named, nothing written."""
+    from sphlab.cli import main
+
+    monkeypatch.setattr(pairloops, "numba", None)
+    out = tmp_path / "run.nc"
+    config = Path(__file__).resolve().parents[1] / "configs" / "vortex_spindown.yaml"
+    rc = main(["run", str(config), "--quick", "--no-plots",
+               "--set", "numerics.pair_backend=numba", "-o", str(out)])
+    assert rc == 2 and not out.exists() and not list(tmp_path.iterdir())
+    err = capsys.readouterr().err
+    assert "numerics.pair_backend" in err and "sphlab[fast]" in err
