@@ -300,6 +300,8 @@ class PairList:
         #: ``numpy`` or ``numba`` (sphlab.pairloops): how the per-step pair loops run
         self.backend = pairloops.resolve(backend)
         self._kernel_code = pairloops.kernel_code(kernel)
+        # the normalisation a compiled form takes (the built-ins' sigma(h))
+        self._kernel_sigma = (float(kernel._sigma(h)) if self._kernel_code >= 0 else 0.0)
         self.bounds = bounds
         self.sides = sides
         self.kernel = kernel
@@ -434,16 +436,13 @@ class PairList:
         self.x_all = (xs, ys)
         blocks = self.blocks()
         if self.backend == "numba" and self._kernel_code >= 0:  # one compiled pass
-            values = tuple(self.buffer(k, bool if k == "inside" else float)
-                           for k in self._GEOMETRY)
+            values = self._geometry_buffers()
             pairloops.geometry(xs, ys, self.a, self.b, self.r_c**2, self.h,
-                               self._kernel_code, float(self.kernel._sigma(self.h)),
-                               *values)
+                               self._kernel_code, self._kernel_sigma, *values)
         elif len(blocks) == 1:
             values = self._geometry(xs, ys, blocks[0])
         else:  # into the buffers of this search, block by block
-            values = tuple(self.buffer(k, bool if k == "inside" else float)
-                           for k in self._GEOMETRY)
+            values = self._geometry_buffers()
             for s in blocks:
                 for buf, v in zip(values, self._geometry(xs, ys, s), strict=True):
                     buf[s] = v
@@ -452,6 +451,11 @@ class PairList:
         return rebuilt
 
     _GEOMETRY = ("dx", "dy", "r2", "inside", "r", "W", "F", "gx", "gy")
+
+    def _geometry_buffers(self) -> tuple[np.ndarray, ...]:
+        """The arrays of ``_GEOMETRY``, kept until the next search."""
+        return tuple(self.buffer(k, bool if k == "inside" else float)
+                     for k in self._GEOMETRY)
 
     def _geometry(self, xs: np.ndarray, ys: np.ndarray, s: slice) -> tuple:
         """The arrays of ``_GEOMETRY`` over the candidates ``s``."""
@@ -577,10 +581,6 @@ class PairList:
         return value
 
     # ------------------------------------------------------------- views
-    def views(self) -> tuple[PairView, PairView]:
-        """Forward (a -> b, every pair) and reverse (b -> a, fluid-fluid) pair views."""
-        return PairView(self), PairView(self, reverse=True)
-
     def matrix(self, data: np.ndarray) -> sp.csr_matrix:
         """The (n, n) CSR matrix of the pattern with these data (no copy)."""
         n = self.n_fluid

@@ -262,14 +262,13 @@ def assemble_ppe(plist: PairList, laplacian, m: np.ndarray, rho: np.ndarray,
         return c * inside[:stop]
 
     c_f = coefficients(0, reverse=False)
+    c_r = c_f[:n_ff] if symmetric_pairs else coefficients(2, reverse=True)
     if plist.backend == "numba":
-        c_r = c_f[:n_ff] if symmetric_pairs else coefficients(2, reverse=True)
         data = _nb.ppe_data(a, b, n_ff, plist.slot_a, plist.slot_b, plist.slot_diag,
                             plist.indptr, c_f, c_r, w, nnz)
         return plist.matrix(data), w
     data = np.bincount(plist.slot_a, minlength=nnz + 1,
                        weights=plist.blockwise(1, lambda s: -np.take(w, a[s]) * c_f[s]))
-    c_r = c_f[:n_ff] if symmetric_pairs else coefficients(2, reverse=True)
     data -= np.bincount(plist.slot_b, minlength=nnz + 1, weights=plist.blockwise(
         1, lambda s: np.take(w, b[s]) * c_r[s], stop=n_ff))
     data = data[:nnz]

@@ -53,10 +53,6 @@ def kernel_code(kernel) -> int:
     return KERNEL_CODES.get(type(kernel).__dict__.get("compiled_form"), -1)
 
 
-def version() -> str:
-    return f"numba {numba.__version__}" if available() else "numpy"
-
-
 if numba is not None:
     _jit = njit(cache=True, nogil=True)
 

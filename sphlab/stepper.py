@@ -23,7 +23,6 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import operators as op
-from . import pairloops
 from .interfaces import Kernel, Laplacian, SceneSetup, Solver
 from .neighbours import Images, PairList, Pairs, build_pairs, make_images
 
@@ -149,7 +148,7 @@ class ISPHStepper:
         self.plist = PairList(setup.bounds, setup.sides, kernel, self.h,
                               skin=self.num.neighbour_skin * self.h,
                               ghost_velocity=self.num.ghost_velocity,
-                              backend=pairloops.resolve(self.num.pair_backend))
+                              backend=self.num.pair_backend)
         self.plist.set_constants(self.m, self.rho, self.mu, self.V)
         self._last_pairs: Pairs | None = None
         self._last_from_plist = False

@@ -288,14 +288,16 @@ def _kernel_fused_values(kernel: Kernel, case: dict) -> list[Item]:
 
     code = pairloops.kernel_code(kernel)
     if code >= 0 and pairloops.available():  # the compiled formula it declares
+        from ..neighbours import PairList
+
+        # pairs (0, k): point 0 at the origin, point k at distance r[k - 1] along x
         n = len(r)
-        xs = np.concatenate([np.zeros(1), r])
-        out = [np.empty(n, dtype=bool if k == "inside" else float) for k in
-               ("dx", "dy", "r2", "inside", "r", "W", "F", "gx", "gy")]
-        pairloops.geometry(xs, np.zeros(n + 1), np.zeros(n, dtype=np.intp),
-                           np.arange(1, n + 1), np.inf, h, code, float(kernel._sigma(h)),
-                           *out)
-        W_c, F_c = out[5], out[6]
+        out = {k: np.empty(n, dtype=bool if k == "inside" else float)
+               for k in PairList._GEOMETRY}
+        pairloops.geometry(np.concatenate([np.zeros(1), r]), np.zeros(n + 1),
+                           np.zeros(n, dtype=np.intp), np.arange(1, n + 1), np.inf, h, code,
+                           float(kernel._sigma(h)), *out.values())
+        W_c, F_c = out["W"], out["F"]
         F_ref = np.divide(dW_ref, r, out=np.zeros_like(r), where=r > 0)
         dev_c = max(float(np.max(np.abs(W_c - W_ref))) / max(float(np.max(np.abs(W_ref))),
                                                              1e-300),
