@@ -237,48 +237,150 @@ class FatehiManzari(Laplacian):
                              symmetric=False, L_images=L_img)
 
 
-class ExactProjection(Laplacian):
-    """The exact projection L = D diag(1/rho) G: the stepper's own discrete divergence D
-    (difference form, its weights, the images' velocity map, the gradient correction when
-    ``numerics.gradient_correction`` is on) applied to its own pressure gradient G
-    (difference form, the pair mean 2/(rho_i + rho_j), images carrying their source's
-    pressure), composed as sparse matrices. Then div(v^{n+1}) = div(v*) - dt L p, so the
-    divergence after the projection is the PPE's residual: it falls to the solver's
-    tolerance.
+def _divergence_blocks(pairs, m, rho, corrected: bool, mass: bool) -> list[sp.csr_matrix]:
+    """The stepper's divergence as sparse matrices: (D v)_i = sum_a (D_a v^a)_i, D_a of
+    shape (N, N), with its weights w_j (V_j, or m_j with ``divergence_weight: mass``), the
+    images' velocity factors folded onto their sources (v^a_image = a^a v^a_src + b^a: the
+    offsets b, and the body-force share, are the affine part the stepper adds itself)
+    and, when ``corrected``, the renormalisation L_i : T_i (sphlab.correction, L from the
+    divergence's own weights)."""
+    from sphlab.correction import correction
 
-    A two-ring stencil (``assemble`` overridden; the stepper's fused path hands it the
-    directed pairs of its pair list). G 1 = 0, so constants are in the null space; on a
-    regular lattice every mode whose differences are even about each particle
-    (the checkerboard (-1)^(i+j), and (-1)^i, (-1)^j) is too: G annihilates them (the
-    odd-even decoupling of a collocated D G). Disorder lifts them to small eigenvalues.
-    Not symmetric (the difference divergence is not the adjoint of the difference
-    gradient), not an M-matrix.
-    """
+    n = pairs.n_fluid
+    i, src_j, g = pairs.i, pairs.src[pairs.j], pairs.grad_W
+    w_all = m if mass else m / rho
+    a_map = pairs.images.a[pairs.j]
+    # T^{ab} u^a = sum_j w_j (a^a_j u^a_src(j) - u^a_i) grad_W^b
+    T = [[_csr(i, src_j, w_all[pairs.j] * g[:, b] * a_map[:, a], (n, n))
+          - sp.diags(np.bincount(i, weights=w_all[pairs.j] * g[:, b], minlength=n))
+          for b in range(2)] for a in range(2)]
+    if not corrected:
+        return [T[0][0].tocsr(), T[1][1].tocsr()]
+    L_d = correction(pairs, w_all)[0]
+    return [(sp.diags(L_d[:, a, 0]) @ T[a][0] + sp.diags(L_d[:, a, 1]) @ T[a][1]).tocsr()
+            for a in range(2)]
 
-    description = "exact projection D diag(1/rho) G from the stepper's operators (two-ring)"
-    symmetric = False
-    definite = False
+
+class _Composed(Laplacian):
+    """Shared part of the operators composed from the stepper's own divergence."""
+
     pairwise = False
-    expected_order = 2.0  # measured 1.87 (contract refinement, h ~ dx^1/2), no correction
-    #: fixed h/dx = 1.3 on 20%-jittered lattices: measured 1.02 (errors 0.23 ... 0.083)
-    jittered_order = 1.0
     stencil_rings = 2
 
     def __init__(self) -> None:
         self._num = None
 
     def bind_numerics(self, numerics) -> None:
-        if getattr(numerics, "pressure_gradient", "harmonic") == "symmetric":
-            raise ValueError("laplacian.name = 'exact_projection' composes the difference "
-                             "pressure gradient; numerics.pressure_gradient = 'symmetric' "
-                             "does not annihilate constants; accepted: harmonic, difference")
         self._num = numerics
 
     def pair_coefficients(self, pairs, m, rho):
-        raise NotImplementedError("exact_projection is a two-ring operator: use assemble")
+        raise NotImplementedError(f"{type(self).__name__} is a two-ring operator: use "
+                                  "assemble")
 
     def _setting(self, key: str, default: str) -> str:
         return getattr(self._num, key, default) if self._num is not None else default
+
+    def _divergence(self, pairs, m, rho) -> list[sp.csr_matrix]:
+        return _divergence_blocks(pairs, m, rho,
+                                  self._setting("gradient_correction", "none") != "none",
+                                  self._setting("divergence_weight", "volume") == "mass")
+
+
+class ExactProjection(_Composed):
+    """The exact projection with the adjoint gradient: L = D G, G = -D^* = -diag(1/m)
+    D^T diag(s), D the stepper's own discrete divergence (difference form, its weights,
+    the images' velocity map, the gradient correction when ``numerics.gradient_correction``
+    is on) as sparse matrices, and s the scalar inner product's weights (V = m/rho; with
+    ``divergence_weight: mass``, whose D is rho div, m/rho^2).
+
+    G is the gradient adjoint to D: <v, G p>_m = -<D v, p>_s for all v and p (velocities
+    weighted by the masses, scalars by s). In a periodic box without the correction it is
+    (G p)_i = sum_j m_j (p_i + p_j)/(rho_i rho_j) grad_W_ij (volume weights; with mass
+    weights sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) grad_W_ij, the momentum-conserving
+    form); at walls an image's velocity factor a becomes the factor its source's pressure
+    force gets (the transpose of the images' velocity map), and with the correction
+    G = -diag(1/m) D^T diag(s) carries L_i^T on the other side. The stepper's corrector
+    applies this G (``PoissonSystem.gradient``), so v^{n+1} = v* - dt G p with
+    D G p = D v* / dt is the mass-weighted orthogonal projection of v* onto the discrete
+    divergence-free velocities: the divergence after it is the solver's residual, and
+    the kinetic energy cannot grow in it.
+
+    diag(s) L = -diag(s) D diag(1/m) D^T diag(s) is symmetric negative semi-definite, but
+    not an M-matrix (a two-ring stencil of mixed signs), and G 1 != 0 on disordered
+    particles (the difference divergence's adjoint is exact for no constant), so constants
+    are not in its null space (``neumann = False``: the solve takes none; the pressure's
+    level is part of the solution). On a regular lattice G annihilates the constant and
+    the checkerboards ((-1)^(i+j), (-1)^i, (-1)^j), which are then in the null space; a
+    consistent right-hand side is orthogonal to them (y^T D = 0 there), and disorder lifts
+    them to small eigenvalues.
+    """
+
+    description = ("exact projection D diag(1/m) D^T diag(s): the stepper's divergence and "
+                   "its adjoint gradient (two-ring, symmetric, applied by the corrector)")
+    symmetric = True
+    definite = True  # positive semi-definite K, not an M-matrix
+    m_matrix = False
+    neumann = False
+    own_gradient = True
+    expected_order = 2.0  # lattice refinement (where G 1 = 0); see docs/operators.md
+
+    def bind_numerics(self, numerics) -> None:
+        pg = getattr(numerics, "pressure_gradient", "harmonic")
+        if pg != "harmonic":
+            raise ValueError(f"numerics.pressure_gradient = {pg!r} is not available with "
+                             "laplacian.name = 'exact_projection' (its corrector applies "
+                             "the gradient adjoint to the divergence); accepted: "
+                             "'harmonic' (the default, replaced by the adjoint)")
+        self._num = numerics
+
+    def _weights(self, m, rho):
+        mass = self._setting("divergence_weight", "volume") == "mass"
+        return m / rho**2 if mass else m / rho
+
+    def row_weights(self, m, rho):
+        return self._weights(m, rho)
+
+    def assemble(self, pairs, m, rho):
+        n = pairs.n_fluid
+        D = self._divergence(pairs, m, rho)
+        s = self._weights(m[:n], rho[:n])
+        S, M_inv = sp.diags(s), sp.diags(1.0 / m[:n])
+        G = [(-(M_inv @ D_a.T @ S)).tocsr() for D_a in D]
+        L = (D[0] @ G[0] + D[1] @ G[1]).tocsr()
+        L.sum_duplicates()
+        return PoissonSystem(L=L, row_weights=s, symmetric=True, neumann=False,
+                             gradient=(G[0], G[1]))
+
+
+class ExactProjectionDifference(_Composed):
+    """The exact projection with the difference gradient, L = D diag(1/rho) G (the
+    comparison point of docs/operators.md): the stepper's divergence D applied to its own
+    pressure gradient G (difference form, the pair mean 2/(rho_i + rho_j), images carrying
+    their source's pressure), composed as sparse matrices; the corrector applies that G.
+
+    G 1 = 0, so constants are in the null space; on a regular lattice every mode whose
+    differences are even about each particle (the checkerboards) is too. Not symmetric
+    (the difference divergence is not the adjoint of the difference gradient), not an
+    M-matrix; D G has a left null vector y with y^T D != 0, so the part of div(v*) along
+    y stays after the projection (2.9e-4 of it on the quick spin-down's first step), it
+    accumulates into an odd-even pressure mode, and every measured run diverges.
+    """
+
+    description = ("exact projection with the difference gradient D diag(1/rho) G "
+                   "(two-ring, non-symmetric; comparison point: diverges)")
+    symmetric = False
+    definite = False
+    expected_order = 2.0  # measured 1.87 (contract refinement, h ~ dx^1/2), no correction
+    #: fixed h/dx = 1.3 on 20%-jittered lattices: measured 1.02 (errors 0.23 ... 0.083)
+    jittered_order = 1.0
+
+    def bind_numerics(self, numerics) -> None:
+        if getattr(numerics, "pressure_gradient", "harmonic") == "symmetric":
+            raise ValueError("laplacian.name = 'exact_projection_difference' composes the "
+                             "difference pressure gradient; numerics.pressure_gradient = "
+                             "'symmetric' does not annihilate constants; accepted: "
+                             "harmonic, difference")
+        self._num = numerics
 
     def assemble(self, pairs, m, rho):
         from sphlab.correction import correction
@@ -286,17 +388,14 @@ class ExactProjection(Laplacian):
         n = pairs.n_fluid
         npts = len(pairs.src)
         i, j = pairs.i, pairs.j
-        src_j = pairs.src[j]
         g = pairs.grad_W
         V_all = m / rho
         corrected = self._setting("gradient_correction", "none") != "none"
-        w_all = m if self._setting("divergence_weight", "volume") == "mass" else V_all
         if self._setting("pressure_gradient", "harmonic") == "difference":
             k_ij = 1.0 / rho[i]
         else:
             k_ij = 2.0 / (rho[i] + rho[j])
         L_p = correction(pairs, V_all)[0] if corrected else None
-        L_d = (correction(pairs, w_all)[0] if w_all is m else L_p) if corrected else None
         # gradient components over every point (fluid then images), N x (N + G)
         G_all = []
         for b in range(2):
@@ -306,21 +405,7 @@ class ExactProjection(Laplacian):
         if corrected:
             G_all = [sp.diags(L_p[:, a, 0]) @ G_all[0] + sp.diags(L_p[:, a, 1]) @ G_all[1]
                      for a in range(2)]
-        # the divergence's blocks D_ab u^a = sum_j w_j (a^a_j u^a_src(j) - u^a_i) grad_W^b
-        a_map = pairs.images.a[j]
-        D = []
-        for a in range(2):
-            row = []
-            for b in range(2):
-                c = w_all[j] * g[:, b]
-                row.append(_csr(i, src_j, c * a_map[:, a], (n, n))
-                           - sp.diags(np.bincount(i, weights=c, minlength=n)))
-            D.append(row)
-        if corrected:
-            D_a = [sp.diags(L_d[:, a, 0]) @ D[a][0] + sp.diags(L_d[:, a, 1]) @ D[a][1]
-                   for a in range(2)]
-        else:
-            D_a = [D[0][0], D[1][1]]
+        D_a = self._divergence(pairs, m, rho)
         # fold the images' pressure columns onto their sources
         fold = sp.csr_matrix((np.ones(npts), (np.arange(npts), pairs.src)), shape=(npts, n))
         L = sum(D_a[a] @ (G_all[a] @ fold) for a in range(2)).tocsr()

@@ -140,7 +140,10 @@ class PoissonSystem:
     the operator's columns of the G images before they were folded onto their sources,
     so that image pressures p_src + c (walls consistent with a body force) enter the
     right-hand side as L_images c; a Laplacian that overrides ``assemble`` gives it (a
-    pairwise one's offsets come from ``pair_coefficients``).
+    pairwise one's offsets come from ``pair_coefficients``). ``gradient`` (G_x, G_y),
+    optional, each (N, N): the acceleration (1/rho) grad p = (G_x p, G_y p) that the
+    stepper's corrector applies instead of its own pressure gradient (the exact
+    projection's adjoint gradient, with which L = D G).
     """
 
     L: sp.csr_matrix
@@ -148,6 +151,7 @@ class PoissonSystem:
     symmetric: bool = True
     neumann: bool = True
     L_images: sp.csr_matrix | None = None
+    gradient: tuple[sp.csr_matrix, sp.csr_matrix] | None = None
 
 
 class Laplacian(Plugin):
@@ -155,8 +159,18 @@ class Laplacian(Plugin):
 
     #: whether diag(volume) * L is symmetric (checked by the contract suite)
     symmetric: ClassVar[bool] = True
-    #: whether -diag(volume) * L is positive semi-definite (an M-matrix)
+    #: whether -diag(volume) * L is positive semi-definite (an M-matrix unless
+    #: ``m_matrix`` is False)
     definite: ClassVar[bool] = True
+    #: with ``definite``: whether L has an M-matrix's sign structure (off-diagonal >= 0);
+    #: False: positive semi-definite without it (the contract suite checks eigenvalues)
+    m_matrix: ClassVar[bool] = True
+    #: whether the constants are in the null space of L (the solve projects them out);
+    #: False: they are not, and the solve takes no null space (the exact projection)
+    neumann: ClassVar[bool] = True
+    #: whether ``assemble`` gives the corrector's pressure gradient
+    #: (``PoissonSystem.gradient``), which the stepper then applies
+    own_gradient: ClassVar[bool] = False
     #: observed order of convergence declared by the plugin (required, no default: the
     #: contract suite's convergence check fails a Laplacian that does not declare it, and
     #: the measured order must lie within 0.25 of it; see docs/testing.md)

@@ -253,6 +253,8 @@ class ISPHStepper:
                     "accepted: harmonic")
         # a Laplacian composed from the stepper's own operators reads its choices
         getattr(laplacian, "bind_numerics", lambda num: None)(self.num)
+        if getattr(laplacian, "own_gradient", False):
+            self._refuse_own_gradient(laplacian)
         self.plist = PairList(setup.bounds, setup.sides, kernel, self.h,
                               skin=self.num.neighbour_skin * self.h,
                               boundary=boundary, backend=self.num.pair_backend)
@@ -260,6 +262,26 @@ class ISPHStepper:
         self._last_pairs: Pairs | None = None
         self._last_from_plist = False
         self._t_geom = 0.0  # the time of the last step's geometry (wall positions)
+
+    def _refuse_own_gradient(self, laplacian: Laplacian) -> None:
+        """A Laplacian that brings the corrector's gradient (the exact projection's
+        adjoint, ``PoissonSystem.gradient``) has no image pressure offsets and no
+        Dirichlet rows: refuse the hydrostatic walls (with gravity) and free surfaces."""
+        from . import registry
+
+        name = registry.plugin_name(laplacian)
+        if self.gravity is not None and getattr(self.boundary, "gravity_consistent", False):
+            raise ValueError(
+                f"boundary.name = {registry.plugin_name(self.boundary)!r} (image pressure "
+                f"p_src + rho g.d) is not available with laplacian.name = {name!r}, whose "
+                "corrector applies the gradient adjoint to the divergence (no image "
+                "pressure offsets) in a scene with gravity; accepted: boundary: {name: "
+                "mirror_ghosts, pressure: neumann}, or a one-ring Laplacian")
+        if self.free_surface is not None:
+            raise ValueError(
+                f"free_surface.detection is not available with laplacian.name = {name!r} "
+                "(its adjoint gradient has no Dirichlet surface rows); accepted: "
+                "free_surface.detection = 'none', or a one-ring Laplacian")
 
     def _refuse_on_walls(self, laplacian: Laplacian) -> None:
         """The wall-particle step (:meth:`_step_walls`) has neither the gradient
@@ -515,7 +537,10 @@ class ISPHStepper:
 
         A particle without neighbours has an empty row and column in K, a second null
         vector that makes the projected system inconsistent: it gets p = 0 (row
-        K_ii = max diag K, f_i = 0) and the null space is the constant on the others."""
+        K_ii = max diag K, f_i = 0) and the null space is the constant on the others.
+        A Laplacian that declares ``neumann = False`` (constants not in its null space:
+        the exact projection) is solved without a null space."""
+        neumann = getattr(self.laplacian, "neumann", True)
         null = self.ones
         lone = np.flatnonzero((K.diagonal() if diag is None else diag) == 0)
         if lone.size:
@@ -527,10 +552,12 @@ class ISPHStepper:
             f[lone] = 0.0
             null = self.ones.copy()
             null[lone] = 0.0
+        if not neumann:
+            null = np.zeros(0)
         x0 = self.initial_guess(K, f, state.p)
         p, info = self.solver.solve(K, f, x0=x0, nullspace=null if null.any() else None)
         setup_s, solve_s, its = info.setup_seconds, info.solve_seconds, info.iterations
-        if not info.converged:
+        if not info.converged and neumann:
             # a group of particles detached from the rest (a gap wider than the kernel
             # support opened) is a further null vector, and the system projected onto
             # the constant alone is inconsistent: pin every component but the largest
@@ -614,8 +641,9 @@ class ISPHStepper:
         pl.rho_pair = (segment_density(pl.a, pl.src_b, np.where(pl.inside, pl.r, np.inf),
                                        self.rho, self.setup.dx, n_both=pl.n_ff)
                        if self._segment else None)
+        G_ppe = None  # the corrector's gradient, when the Laplacian gives it
         if composed_assembly(self.laplacian):  # a per-particle / two-ring operator
-            K, w, l_img = self._assemble_directed(c_img)
+            K, w, l_img, G_ppe = self._assemble_directed(c_img)
             K_diag = K.diagonal()
         else:
             K, w = op.assemble_ppe(pl, self.laplacian, self.m, self.rho,
@@ -637,7 +665,9 @@ class ISPHStepper:
         t0 = time.perf_counter()
         # 6. projection
         p_img = None if c_img is None else p[pl.images.src[len(p):]] + c_img
-        if self.num.pressure_gradient == "symmetric":
+        if G_ppe is not None:  # the exact projection's adjoint gradient (correction in it)
+            acc_p = np.column_stack([G_a @ p for G_a in G_ppe])
+        elif self.num.pressure_gradient == "symmetric":
             acc_p = op.gradient_symmetric_pairs(pl, p, self.m, self.rho, p_images=p_img)
         elif self.num.pressure_gradient == "harmonic" and not uni:
             c_ab = (1.0 / pl.rho_pair if pl.rho_pair is not None else pl.cached(
@@ -646,7 +676,7 @@ class ISPHStepper:
         else:
             acc_p = op.gradient_pairs(pl, p, self.V, uniform=uni,
                                       q_images=p_img) / self.rho[:, None]
-        if L is not None:
+        if L is not None and G_ppe is None:
             acc_p = correction.apply(L, acc_p)
         if surface is not None:  # the surface's cut supports (sphlab.free_surface)
             acc_p = _fs.correct_gradient(self, acc_p)
@@ -676,11 +706,12 @@ class ISPHStepper:
         T = np.stack([op.gradient_of_points(pl, vc, w, uniform=uni) for vc in v_xy], axis=1)
         return correction.contract(L, T)
 
-    def _assemble_directed(self, c_img: np.ndarray | None
-                           ) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray | None]:
+    def _assemble_directed(self, c_img: np.ndarray | None) -> tuple[
+            sp.csr_matrix, np.ndarray, np.ndarray | None, tuple | None]:
         """K = -diag(w) L of a Laplacian that assembles its own matrix (per-particle or
         wider stencils, :func:`composed_assembly`) from the directed pairs of the pair
-        list, and the images' pressure-offset source l (None without offsets)."""
+        list, the images' pressure-offset source l (None without offsets) and the
+        corrector's gradient when the Laplacian gives one (``PoissonSystem.gradient``)."""
         pairs = self.plist.directed()
         system = self.laplacian.assemble(pairs, self._all(pairs, self.m),
                                          self._all(pairs, self.rho))
@@ -693,7 +724,7 @@ class ISPHStepper:
                                  "own matrix but gives no L_images for the walls' pressure "
                                  "offsets")
             l_img = system.L_images @ c_img
-        return K, w, l_img
+        return K, w, l_img, system.gradient
 
     def _step_reference(self, state: State) -> StepReport:
         """Algorithm 1 on directed pairs searched at every step (the straightforward
@@ -747,8 +778,9 @@ class ISPHStepper:
              else _fs.solve_dirichlet(self, K, f, surface, state, rep))
 
         t0 = time.perf_counter()
-        # 6. projection
-        acc_p = self.pressure_acceleration(pairs, p, c_all, L=L)
+        # 6. projection (with the exact projection's own gradient when it gives one)
+        acc_p = (self.pressure_acceleration(pairs, p, c_all, L=L) if system.gradient is None
+                 else np.column_stack([G_a @ p for G_a in system.gradient]))
         if surface is not None:  # the surface's cut supports (sphlab.free_surface)
             acc_p = _fs.correct_gradient(self, acc_p)
         v_new = v_star - dt * acc_p

@@ -98,7 +98,7 @@ def test_taylor_laplacian_is_not_exact_for_quadratics_on_disordered_particles():
 
 
 def test_non_symmetric_laplacians_refuse_cg_solvers_and_name_the_alternatives():
-    for name in ("fatehi_manzari", "exact_projection"):
+    for name in ("fatehi_manzari", "exact_projection_difference"):
         lap = registry.get_plugin_class("laplacians", name)
         for solver in ("pyamg_cg", "pyamg_rs", "cg_jacobi"):
             with pytest.raises(ValueError, match="symmetric = False.*gmres_ilu"):
@@ -173,11 +173,12 @@ def test_correction_changes_the_step_and_records_no_fallback_in_a_closed_box():
 
 
 @pytest.mark.parametrize("mode", ["none", "renormalised"])
-def test_exact_projection_is_the_steppers_divergence_of_its_pressure_gradient(mode):
+def test_exact_projection_difference_is_the_steppers_divergence_of_its_pressure_gradient(
+        mode):
     """(L p)_i = D_i((1/rho) G p) to round-off, D and G the stepper's own (images, the
     images' velocity map, the gradient correction), for a random p."""
     setup = _box()
-    st_ = _stepper(setup, "exact_projection", gradient_correction=mode)
+    st_ = _stepper(setup, "exact_projection_difference", gradient_correction=mode)
     pairs = st_.pairs(setup.x)
     L, L_div, _ = st_.gradient_correction(pairs)
     system = st_.laplacian.assemble(pairs, st_._all(pairs, st_.m), st_._all(pairs, st_.rho))
@@ -187,11 +188,11 @@ def test_exact_projection_is_the_steppers_divergence_of_its_pressure_gradient(mo
     assert np.max(np.abs(system.L @ np.ones(setup.n))) <= 1e-10 * abs(system.L).max()
 
 
-def test_exact_projection_image_columns_carry_the_hydrostatic_offsets():
+def test_exact_projection_difference_image_columns_carry_the_hydrostatic_offsets():
     """With gravity-consistent ghosts the images' pressure p_src + c enters through
     L_images: L p + L_images c = D((1/rho) G p_all)."""
     setup = _box(gravity=True)
-    st_ = _stepper(setup, "exact_projection")
+    st_ = _stepper(setup, "exact_projection_difference")
     pairs = st_.pairs(setup.x)
     c_img = st_.boundary.pressure_offset(pairs.images, setup.x, st_.rho, st_.gravity)
     c_all = np.concatenate([np.zeros(setup.n), c_img])
