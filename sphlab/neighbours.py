@@ -16,7 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from . import pairloops
+from . import cell_list, pairloops
 from .interfaces import Kernel, Side
 
 SIDES = ("left", "right", "bottom", "top")
@@ -28,6 +28,8 @@ GHOST_VELOCITIES = ("wall", "mirror")
 #: normal velocity of a no-slip ghost: -v_n (antisymmetric: the wall carries no flux) or
 #: the wall's (0, the chapter's literal choice: the wall then lets half the flux through)
 GHOST_NORMALS = ("antisymmetric", "wall")
+#: candidate searches of the pair list (PairList ``search``)
+SEARCHES = ("auto", "kdtree", "cell_list")
 
 
 @dataclass
@@ -322,7 +324,7 @@ class PairList:
 
     def __init__(self, bounds: tuple[float, float, float, float], sides: dict[str, Side],
                  kernel: Kernel, h: float, skin: float = 0.0,
-                 boundary=None, backend: str = "numpy") -> None:
+                 boundary=None, backend: str = "numpy", search: str = "auto") -> None:
         if skin < 0:
             raise ValueError(f"skin must be >= 0, got {skin}")
         #: the density of each candidate pair across a fluid interface, set by the step
@@ -330,6 +332,18 @@ class PairList:
         self.rho_pair: np.ndarray | None = None
         #: ``numpy`` or ``numba`` (sphlab.pairloops): how the per-step pair loops run
         self.backend = pairloops.resolve(backend)
+        #: how candidates are searched: ``cell_list`` (compiled, sphlab.cell_list: the
+        #: pairs come sorted and the CSR pattern directly) or ``kdtree`` (cKDTree, then
+        #: numpy/scipy sorting and a COO -> CSR conversion); ``auto``: the cell list
+        #: with the numba backend. Same pairs and pattern, the pairs of a particle in
+        #: another order: equal to round-off (tests/test_cell_list.py)
+        if search not in SEARCHES:
+            raise ValueError(f"search {search!r}; accepted: {', '.join(SEARCHES)}")
+        if search == "cell_list" and not cell_list.available():
+            raise ValueError("search 'cell_list' needs numba (pip install 'sphlab[fast]')")
+        if search == "auto":
+            search = "cell_list" if self.backend == "numba" else "kdtree"
+        self.search = search
         self._kernel_code = pairloops.kernel_code(kernel)
         # the normalisation a compiled form takes (the built-ins' sigma(h))
         self._kernel_sigma = (float(kernel._sigma(h)) if self._kernel_code >= 0 else 0.0)
@@ -407,6 +421,24 @@ class PairList:
         else:
             images = self.boundary.images(x, self.bounds, self.sides, r_s)
         self.images = images
+        if self.search == "cell_list":  # compiled: pairs sorted, pattern direct
+            a, b, self.n_ff = cell_list.search(images.x, n, r_s)
+            self.a, self.b = a, b
+            self.src_b = images.src[b].astype(np.intp)
+            (self.indptr, self.indices, self.slot_a, self.slot_b,
+             self.slot_diag) = cell_list.pattern(a, b, self.src_b, self.n_ff, n)
+            self.n_nz = len(self.indices)
+        else:
+            self._search_kdtree(images, n, r_s)
+            self._build_pattern(n)
+        self.sign = images.sign[n:]
+        self.shift = images.shift[n:]
+        self.x_build = x.copy()
+        self.n_builds += 1
+
+    def _search_kdtree(self, images: Images, n: int, r_s: float) -> None:
+        """The candidate pairs by a k-d tree (the ``kdtree`` search): fluid-fluid pairs
+        stably sorted by a, then the fluid-image pairs in the tree's order."""
         ab = cKDTree(images.x).query_pairs(r_s, output_type="ndarray")
         lo, hi = ab[:, 0], ab[:, 1]  # query_pairs gives i < j
         ff = hi < n
@@ -423,11 +455,6 @@ class PairList:
         del order
         self.a, self.b = a, b
         self.src_b = images.src[b].astype(np.intp)
-        self._build_pattern(n)
-        self.sign = images.sign[n:]
-        self.shift = images.shift[n:]
-        self.x_build = x.copy()
-        self.n_builds += 1
 
     def _build_pattern(self, n: int) -> None:
         """CSR pattern of an (n, n) matrix with an entry per pair end and the diagonal:

@@ -42,7 +42,9 @@ def _lists(kernel: str = "cubic_spline", sides: str = "no_slip", two_phase: bool
     kern = registry.create("kernels", kernel)
     out = []
     for backend in ("numpy", "numba"):
-        pl = PairList(setup.bounds, setup.sides, kern, h, skin=0.3 * h, backend=backend)
+        # the same search (the same pairs in the same order): geometry to the bit
+        pl = PairList(setup.bounds, setup.sides, kern, h, skin=0.3 * h, backend=backend,
+                      search="kdtree")
         pl.update(setup.x)
         out.append(pl)
     return setup, out

@@ -1,0 +1,131 @@
+"""The compiled cell-list search (sphlab.cell_list) gives the k-d tree's pair list.
+
+Same candidate pairs (as sets), the pairs sorted, the same CSR pattern and slot maps
+(matched pair by pair), the same output for any thread count, and steps equal to the
+k-d tree path's to round-off (the pairs of a particle are summed in another order).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_performance_equivalence import _close, _run, _setup, _stepper
+
+from sphlab import cell_list, registry
+from sphlab.neighbours import PairList
+
+numba = pytest.importorskip("numba")
+
+SIDES = ("no_slip", "free_slip", "periodic_x", "periodic")
+
+
+def _pair_lists(setup, skin: float = 0.3, x=None):
+    h = 1.3 * setup.dx
+    kern = registry.create("kernels", "cubic_spline")
+    out = {}
+    for search in ("kdtree", "cell_list"):
+        pl = PairList(setup.bounds, setup.sides, kern, h, skin=skin * h, backend="numba",
+                      search=search)
+        pl.update(setup.x if x is None else x)
+        out[search] = pl
+    return out["kdtree"], out["cell_list"]
+
+
+def _by_pair(pl):
+    """(a, b, slot_a) of every candidate and (a, b, slot_b) of the fluid-fluid ones,
+    in (a, b) order."""
+    o = np.lexsort((pl.b, pl.a))
+    f = np.lexsort((pl.b[:pl.n_ff], pl.a[:pl.n_ff]))
+    return (pl.a[o], pl.b[o], pl.slot_a[o], pl.b[:pl.n_ff][f], pl.slot_b[f])
+
+
+def _assert_same_list(pk, pc):
+    assert pc.n_ff == pk.n_ff and pc.n_pairs == pk.n_pairs and pc.n_nz == pk.n_nz
+    # the cell list's pairs come sorted: by a then b, fluid-fluid first
+    for s in (slice(0, pc.n_ff), slice(pc.n_ff, pc.n_pairs)):
+        key = pc.a[s] * (pc.n_pairs + len(pc.images.src)) + pc.b[s]
+        assert np.all(np.diff(key) > 0)
+    assert np.all(pc.b[:pc.n_ff] < pc.n_fluid) and np.all(pc.b[pc.n_ff:] >= pc.n_fluid)
+    assert np.all(pc.a < pc.b)
+    for u, v in zip(_by_pair(pk), _by_pair(pc), strict=True):
+        assert np.array_equal(u, v)
+    for k in ("indptr", "indices", "slot_diag"):
+        assert np.array_equal(getattr(pk, k), getattr(pc, k)), k
+    assert pc.indptr.dtype == pk.indptr.dtype and pc.indices.dtype == pk.indices.dtype
+
+
+@pytest.mark.parametrize("sides", SIDES)
+@pytest.mark.parametrize("skin", [0.0, 0.3, 1.0])
+def test_cell_list_gives_the_kdtree_pairs_and_pattern(sides, skin):
+    _assert_same_list(*_pair_lists(_setup(900, sides=sides), skin=skin))
+
+
+def test_cell_list_with_crowded_and_spread_out_particles():
+    """A cluster (more partners than the search's first buffer holds) and particles far
+    apart (the grid's cells widen)."""
+    setup = _setup(900, sides="periodic")
+    x = setup.x.copy()
+    x[:200] = 0.5 + 1e-3 * (np.random.default_rng(3).random((200, 2)) - 0.5)
+    _assert_same_list(*_pair_lists(setup, x=x))
+    rng = np.random.default_rng(4)
+    pts = rng.random((300, 2)) * 1e3
+    a, b, n_ff = cell_list.search(pts, 250, 5.0)
+    from scipy.spatial import cKDTree
+
+    ab = cKDTree(pts).query_pairs(5.0, output_type="ndarray")
+    ab = ab[ab[:, 0] < 250]
+    got = set(zip(a.tolist(), b.tolist(), strict=True))
+    assert got == set(zip(ab[:, 0].tolist(), ab[:, 1].tolist(), strict=True))
+    assert n_ff == int(np.count_nonzero(ab[:, 1] < 250))
+
+
+def test_cell_list_is_the_same_on_any_number_of_threads():
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has one thread here")
+    setup = _setup(1600, sides="periodic")
+    before = numba.get_num_threads()
+    out = []
+    try:
+        for t in (1, 2):
+            numba.set_num_threads(t)
+            _, pc = _pair_lists(setup)
+            out.append([pc.a, pc.b, pc.indptr, pc.indices, pc.slot_a, pc.slot_b,
+                        pc.slot_diag])
+    finally:
+        numba.set_num_threads(before)
+    for u, v in zip(*out, strict=True):
+        assert np.array_equal(u, v)
+
+
+@pytest.mark.parametrize("sides, extra", [
+    ("no_slip", {"shifting": "fickian"}),
+    ("free_slip", {"pressure_gradient": "symmetric"}),
+    ("periodic", {"shifting": "fickian"}),
+    ("periodic_x", {"divergence_weight": "mass", "shifting": "xu"}),
+])
+def test_cell_list_steps_equal_kdtree_steps(sides, extra):
+    """Eight steps (direct solver, searches among them) on both searches."""
+    setup = _setup(sides=sides)
+    out = {}
+    for search in ("kdtree", "cell_list"):
+        st = _stepper(setup, pair_backend="numba", warm_start=1, neighbour_skin=0.05,
+                      **extra)
+        st.plist.search = search
+        out[search] = _run(st, 8)
+        assert st.plist.n_builds > 2
+    (sk, rk), (sc, rc) = out["kdtree"], out["cell_list"]
+    assert _close(sk.x, sc.x, 1e-12)
+    assert _close(sk.v, sc.v, 1e-10)
+    assert _close(sk.p, sc.p, 1e-9)
+    for a, b in zip(rk, rc, strict=True):
+        assert a.n_pairs == b.n_pairs
+
+
+def test_default_search_follows_the_backend():
+    setup = _setup(400)
+    kern = registry.create("kernels", "cubic_spline")
+    h = 1.3 * setup.dx
+    assert PairList(setup.bounds, setup.sides, kern, h, backend="numba").search == "cell_list"
+    assert PairList(setup.bounds, setup.sides, kern, h, backend="numpy").search == "kdtree"
+    with pytest.raises(ValueError, match="accepted"):
+        PairList(setup.bounds, setup.sides, kern, h, search="octree")
