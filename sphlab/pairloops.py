@@ -241,3 +241,34 @@ if numba is not None:
         if uniform:
             out *= m[0]
         return out
+
+    @_jit
+    def fickian(a, b, src_b, n_ff, W, gx, gy, V, W_dx, R, uniform, n):
+        """Concentration gradient of Fickian shifting with n = 4 (sphlab.shifting):
+        f = 1 + R (W / W_dx)^4, a gets V_b f grad_W, b gets -V_a f grad_W (V[0] times
+        the sums of +-f grad_W if uniform)."""
+        out = np.zeros((n, 2))
+        for k in range(a.shape[0]):
+            i = a[k]
+            ratio = W[k] / W_dx
+            sq = ratio * ratio
+            f = 1.0 + R * (sq * sq)
+            if uniform:
+                ex = f * gx[k]
+                ey = f * gy[k]
+                out[i, 0] += ex
+                out[i, 1] += ey
+                if k < n_ff:
+                    out[b[k], 0] -= ex
+                    out[b[k], 1] -= ey
+            else:
+                vb = V[src_b[k]] * f
+                out[i, 0] += vb * gx[k]
+                out[i, 1] += vb * gy[k]
+                if k < n_ff:
+                    va = -V[i] * f
+                    out[b[k], 0] += va * gx[k]
+                    out[b[k], 1] += va * gy[k]
+        if uniform:
+            out *= V[0]
+        return out

@@ -65,6 +65,14 @@ def fickian_displacement_pairs(plist, v: np.ndarray, dt: float, V: np.ndarray,
     grad C_a += V_b f_ab grad_W_ab and grad C_b -= V_a f_ab grad_W_ab."""
     W_dx = float(plist.kernel.W(np.array([dx]), plist.h)[0])
     W = plist.W
+    D = A * plist.h * np.sqrt(np.einsum("ij,ij->i", v, v)) * dt
+    if plist.backend == "numba" and n_exp == 4:  # one compiled pass (sphlab.pairloops)
+        from . import pairloops
+
+        grad_C = pairloops.fickian(plist.a, plist.b, plist.src_b, plist.n_ff, W,
+                                   plist.gx, plist.gy, np.asarray(V, dtype=float), W_dx,
+                                   float(R), bool(uniform), plist.n_fluid)
+        return -D[:, None] * grad_C
 
     def f_ab(s: slice) -> np.ndarray:
         ratio = W[s] / W_dx
@@ -82,7 +90,6 @@ def fickian_displacement_pairs(plist, v: np.ndarray, dt: float, V: np.ndarray,
             grad_C[:, c] = plist.scatter(
                 plist.blockwise(1, lambda s, g=g: V_b[s] * f[s] * g[s]),
                 plist.blockwise(2, lambda s, g=g: -V_a[s] * f[s] * g[s], stop=plist.n_ff))
-    D = A * plist.h * np.sqrt(np.einsum("ij,ij->i", v, v)) * dt
     return -D[:, None] * grad_C
 
 

@@ -127,11 +127,15 @@ def test_compiled_steps_equal_numpy_steps(sides, two_phase, extra):
             assert getattr(a, k) == pytest.approx(getattr(b, k), rel=1e-9, abs=1e-13)
 
 
-def test_shifting_on_compiled_geometry_equals_numpy():
-    setup = _setup(two_phase=True)
+@pytest.mark.parametrize("two_phase", [False, True])
+@pytest.mark.parametrize("sides", ["no_slip", "periodic"])
+def test_shifting_on_compiled_geometry_equals_numpy(sides, two_phase):
+    """The compiled Fickian concentration gradient (uniform and not) on both searches."""
+    setup = _setup(sides=sides, two_phase=two_phase)
     out = []
     for backend in ("numpy", "numba"):
         st = _stepper(setup, pair_backend=backend, shifting="fickian")
+        assert st.uniform is not two_phase
         _run(st, 1)
         out.append(shift(st, setup.x, setup.v, st.dt))
     assert _close(out[0][0], out[1][0], 1e-14)
