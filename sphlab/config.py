@@ -169,8 +169,13 @@ class ChecksCfg(_Strict):
     energy_growth_max: float = Field(
         10.0, gt=1.0, description="stop when the kinetic energy exceeds this multiple of the "
         "energy available to the flow (initial kinetic + M g H + M U_wall^2 / 2)")
+    energy_gain_max: float = Field(
+        0.1, gt=0.0, description="flows with no energy input (no moving wall or body, no "
+        "body force along a periodic side): stop when the mechanical energy (kinetic + "
+        "potential) exceeds its initial value by this fraction of the initial energy "
+        "above the box's lowest point")
     _nonan = field_validator("cfl_max", "density_error_max", "outside_tolerance",
-                             "energy_growth_max")(_not_nan)
+                             "energy_growth_max", "energy_gain_max")(_not_nan)
 
 
 class CheckpointCfg(_Strict):

@@ -240,6 +240,7 @@ class Simulation:
         self._rng_active = False
         self._watch_solver()
         self.energy_available = self._energy_available()
+        self.energy_budget = self._energy_budget()
         self.checkpoint_path: Path | None = None
         self.output_path: Path | None = None
 
@@ -462,6 +463,38 @@ class Simulation:
         idx = np.flatnonzero(err > threshold)
         return idx[np.argsort(-err[idx], kind="stable")][:MAX_INVOLVED].tolist()
 
+    def mechanical_energy(self) -> float:
+        """Kinetic + potential energy, sum_i m_i (|v_i|^2 / 2 - g . x_i) (J per m depth)."""
+        g = self.setup.gravity
+        pe = 0.0 if g is None else -float(np.sum(self.setup.m * (self.state.x @ np.asarray(
+            g, dtype=float))))
+        return self.kinetic_energy() + pe
+
+    def _energy_budget(self) -> tuple[float, float] | None:
+        """(E_0, E_scale) of the mechanical-energy check, or None where the flow has an
+        energy input: a moving wall or body, or a body force along a periodic side. E_0
+        is the mechanical energy at t = 0 and E_scale the initial kinetic energy plus
+        the potential energy above the box's lowest point along g: nothing but a
+        numerical error can raise the energy of such a flow, viscosity and the
+        projection only remove it."""
+        s = self.setup
+        if any(abs(float(side.velocity)) > 0 for side in s.sides.values()):
+            return None
+        if any(getattr(ob, "moving", False) for ob in s.extra.get("obstacles", ()) or ()):
+            return None
+        g = np.zeros(2) if s.gravity is None else np.asarray(s.gravity, dtype=float)
+        for axis, side in ((0, "left"), (1, "bottom")):
+            if s.sides[side].kind == "periodic" and g[axis]:
+                return None
+        x0, x1, y0, y1 = (float(b) for b in s.bounds)
+        corners = np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]])
+        low = corners[np.argmax(corners @ g)]  # lowest point: largest g . x
+        M = float(np.sum(s.m))
+        scale = self.kinetic_energy() + M * float(low @ g) - float(np.sum(s.m * (s.x @ g)))
+        if scale <= 0.0:
+            return None
+        return self.mechanical_energy(), scale
+
     def check(self, rep: StepReport, x_prev: np.ndarray | None = None,
               v_prev: np.ndarray | None = None) -> RunStatus | None:
         """The divergence checks of one step; a status when the run must stop.
@@ -504,6 +537,17 @@ class Simulation:
                              f"{ke / self.energy_available:.3g} times the energy available "
                              f"({self.energy_available:.3g}) > checks.energy_growth_max = "
                              f"{c.energy_growth_max}", step, idx.tolist(), t)
+        if self.energy_budget is not None:
+            E0, scale = self.energy_budget
+            gain = (self.mechanical_energy() - E0) / scale
+            if gain > c.energy_gain_max:
+                e_i = 0.5 * self.setup.m * speed**2
+                idx = np.argsort(-e_i, kind="stable")[:20]
+                return RunStatus("diverged", f"mechanical energy gain: kinetic + potential "
+                                 f"energy {gain:.3g} of the initial energy scale "
+                                 f"({scale:.3g}) above its initial value, with no energy "
+                                 f"input > checks.energy_gain_max = {c.energy_gain_max}",
+                                 step, idx.tolist(), t)
         if rep.density_error > c.density_error_max:
             return RunStatus("diverged", f"density error {rep.density_error:.3g} above "
                              f"checks.density_error_max = {c.density_error_max}", step,

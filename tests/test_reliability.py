@@ -380,7 +380,8 @@ def test_huge_dt_is_caught_at_the_first_step_with_exit_code_1(tmp_path, capsys):
     assert "particles involved" in capsys.readouterr().out
 
 
-CHECKS = ("cfl_max", "outside_tolerance", "density_error_max", "energy_growth_max")
+CHECKS = ("cfl_max", "outside_tolerance", "density_error_max", "energy_growth_max",
+          "energy_gain_max")
 
 
 @pytest.mark.parametrize("check, reason, within", [
@@ -389,6 +390,7 @@ CHECKS = ("cfl_max", "outside_tolerance", "density_error_max", "energy_growth_ma
     ("outside_tolerance", "particles left the domain", 12),
     ("density_error_max", "density error", 12),
     ("energy_growth_max", "kinetic energy blow-up", 12),
+    ("energy_gain_max", "mechanical energy gain", 12),
 ])
 def test_each_check_alone_stops_an_unstable_run_and_names_the_particles(check, reason,
                                                                         within):
