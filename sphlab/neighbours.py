@@ -362,10 +362,13 @@ class PairList:
         self._cache: dict[tuple, np.ndarray] = {}
         self._buffers: dict | None = None  # see buffer
         self._S_a = self._S_b = None  # see S_a, S_b
+        #: each particle's pairs (cell-list search): the compiled loops then sum per
+        #: particle, in parallel (sphlab.pairloops, *_g), None: they scatter pair by pair
+        self.gather_index: tuple | None = None
 
     #: attributes of one search, and of one update (released before the next search)
     _PER_BUILD = ("a", "b", "src_b", "_S_a", "_S_b", "indptr", "indices", "slot_a", "slot_b",
-                  "slot_diag", "sign", "shift", "_dir", "_buffers")
+                  "slot_diag", "sign", "shift", "_dir", "_buffers", "gather_index")
     _PER_STEP = ("x_all", "dx", "dy", "r2", "inside", "r", "W", "F", "gx", "gy")
 
     # ------------------------------------------------------------- search
@@ -425,8 +428,8 @@ class PairList:
             a, b, self.n_ff = cell_list.search(images.x, n, r_s)
             self.a, self.b = a, b
             self.src_b = images.src[b].astype(np.intp)
-            (self.indptr, self.indices, self.slot_a, self.slot_b,
-             self.slot_diag) = cell_list.pattern(a, b, self.src_b, self.n_ff, n)
+            (self.indptr, self.indices, self.slot_a, self.slot_b, self.slot_diag,
+             self.gather_index) = cell_list.pattern(a, b, self.src_b, self.n_ff, n)
             self.n_nz = len(self.indices)
         else:
             self._search_kdtree(images, n, r_s)
@@ -535,8 +538,10 @@ class PairList:
         blocks = self.blocks()
         if self.backend == "numba" and self._kernel_code >= 0:  # one compiled pass
             values = self._geometry_buffers()
-            pairloops.geometry(xs, ys, self.a, self.b, self.r_c**2, self.h,
-                               self._kernel_code, self._kernel_sigma, *values)
+            geometry = (pairloops.geometry if self.gather_index is None
+                        else pairloops.geometry_p)  # pairs in parallel: the same
+            geometry(xs, ys, self.a, self.b, self.r_c**2, self.h, self._kernel_code,
+                     self._kernel_sigma, *values)
         elif len(blocks) == 1:
             values = self._geometry(xs, ys, blocks[0])
         else:  # into the buffers of this search, block by block

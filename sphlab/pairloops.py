@@ -19,7 +19,7 @@ import numpy as np
 
 try:  # pragma: no cover - depends on the environment
     import numba
-    from numba import njit
+    from numba import njit, prange
 except ImportError:  # pragma: no cover
     numba = None
 
@@ -272,3 +272,258 @@ if numba is not None:
         if uniform:
             out *= V[0]
         return out
+
+    # ----------------------------------------------------------------- per particle
+    # The same sums gathered per particle i, in parallel over particles (prange): with
+    # the cell list's order (pairs sorted by a) the serial loops above add to particle
+    # i first its b-end terms (pairs with a < i, in pair order), then its a-end
+    # fluid-fluid terms, then its image terms; these add the same terms, computed by the
+    # same operations, in that order, so they give the loops above to the bit on any
+    # number of threads (tests/test_cell_list.py). ``gi`` = (ff0, fi0, bptr, bk), the
+    # pair list's ``gather_index``.
+    _pjit = njit(cache=True, nogil=True, parallel=True)
+
+    @_pjit
+    def geometry_p(xs, ys, a, b, r_c2, h, code, sigma, dx, dy, r2, inside, r, W, F, gx,
+                   gy):
+        """:func:`geometry`, pairs in parallel (each pair on its own: any split)."""
+        for k in prange(a.shape[0]):
+            i = a[k]
+            j = b[k]
+            ddx = xs[i] - xs[j]
+            ddy = ys[i] - ys[j]
+            rr2 = ddx * ddx + ddy * ddy
+            rr = np.sqrt(rr2)
+            dx[k] = ddx
+            dy[k] = ddy
+            r2[k] = rr2
+            r[k] = rr
+            ins = rr2 < r_c2
+            inside[k] = ins
+            one = 1.0 if ins else 0.0
+            w, dw = _kernel(code, rr, h, sigma)
+            w = w * one
+            f = (dw / rr if rr > 0.0 else 0.0) * one
+            W[k] = w
+            F[k] = f
+            gx[k] = ddx * f
+            gy[k] = ddy * f
+
+    @_pjit
+    def divergence_g(gi, a, b, src_b, gx, gy, vx, vy, w, uniform, n):
+        ff0, fi0, bptr, bk = gi
+        out = np.zeros(n)
+        for i in prange(n):
+            s = 0.0
+            for e in range(bptr[i], bptr[i + 1]):
+                k = bk[e]
+                j = a[k]
+                d = (vx[i] - vx[j]) * gx[k] + (vy[i] - vy[j]) * gy[k]
+                s += d if uniform else w[j] * d
+            for rng in range(2):
+                k0 = ff0[i] if rng == 0 else fi0[i]
+                k1 = ff0[i + 1] if rng == 0 else fi0[i + 1]
+                for k in range(k0, k1):
+                    j = b[k]
+                    d = (vx[j] - vx[i]) * gx[k] + (vy[j] - vy[i]) * gy[k]
+                    s += d if uniform else w[src_b[k]] * d
+            out[i] = s
+        if uniform:
+            out *= w[0]
+        return out
+
+    @_pjit
+    def gradient_g(gi, a, b, q_end, src_b, gx, gy, q, V, pair_weight, weighted, uniform,
+                   n):
+        ff0, fi0, bptr, bk = gi
+        out = np.zeros((n, 2))
+        for i in prange(n):
+            sx = 0.0
+            sy = 0.0
+            for e in range(bptr[i], bptr[i + 1]):
+                k = bk[e]
+                j = a[k]
+                dq = q[q_end[k]] - q[j]
+                if weighted:
+                    dq = dq * pair_weight[k]
+                if uniform:
+                    sx += dq * gx[k]
+                    sy += dq * gy[k]
+                else:
+                    va = V[j] * dq
+                    sx += va * gx[k]
+                    sy += va * gy[k]
+            for rng in range(2):
+                k0 = ff0[i] if rng == 0 else fi0[i]
+                k1 = ff0[i + 1] if rng == 0 else fi0[i + 1]
+                for k in range(k0, k1):
+                    dq = q[q_end[k]] - q[i]
+                    if weighted:
+                        dq = dq * pair_weight[k]
+                    if uniform:
+                        sx += dq * gx[k]
+                        sy += dq * gy[k]
+                    else:
+                        vb = V[src_b[k]] * dq
+                        sx += vb * gx[k]
+                        sy += vb * gy[k]
+            out[i, 0] = sx
+            out[i, 1] = sy
+        if uniform:
+            out *= V[0]
+        return out
+
+    @_pjit
+    def gradient_symmetric_g(gi, a, b, src_b, p_end, gx, gy, p_rho2, p_rho2_b, m, n):
+        ff0, fi0, bptr, bk = gi
+        out = np.zeros((n, 2))
+        for i in prange(n):
+            sx = 0.0
+            sy = 0.0
+            for e in range(bptr[i], bptr[i + 1]):
+                k = bk[e]
+                j = a[k]
+                c = p_rho2[j] + p_rho2_b[p_end[k]]
+                ca = -m[j] * c
+                sx += ca * gx[k]
+                sy += ca * gy[k]
+            for rng in range(2):
+                k0 = ff0[i] if rng == 0 else fi0[i]
+                k1 = ff0[i + 1] if rng == 0 else fi0[i + 1]
+                for k in range(k0, k1):
+                    c = p_rho2[i] + p_rho2_b[p_end[k]]
+                    cb = m[src_b[k]] * c
+                    sx += cb * gx[k]
+                    sy += cb * gy[k]
+            out[i, 0] = sx
+            out[i, 1] = sy
+        return out
+
+    @_pjit
+    def morris_g(gi, a, b, src_b, F, r2, eta2, vx, vy, m, rho, mu, uniform, k0, n):
+        ff0, fi0, bptr, bk = gi
+        out = np.zeros((n, 2))
+        for i in prange(n):
+            sx = 0.0
+            sy = 0.0
+            for e in range(bptr[i], bptr[i + 1]):
+                k = bk[e]
+                j = a[k]  # the pair (j, i): u = -(v_i - v_j)
+                ux = -(vx[i] - vx[j])
+                uy = -(vy[i] - vy[j])
+                d = r2[k] + eta2
+                if d == 0.0:
+                    d = 1.0
+                if uniform:
+                    f = F[k] * r2[k] / d * k0
+                    sx -= ux * f
+                    sy -= uy * f
+                else:
+                    f = F[k] * r2[k] / d * ((mu[j] + mu[i]) / (rho[j] * rho[i]))
+                    fa = -m[j] * f
+                    sx += fa * ux
+                    sy += fa * uy
+            for rng in range(2):
+                kk0 = ff0[i] if rng == 0 else fi0[i]
+                kk1 = ff0[i + 1] if rng == 0 else fi0[i + 1]
+                for k in range(kk0, kk1):
+                    j = b[k]
+                    ux = -(vx[j] - vx[i])
+                    uy = -(vy[j] - vy[i])
+                    d = r2[k] + eta2
+                    if d == 0.0:
+                        d = 1.0
+                    if uniform:
+                        f = F[k] * r2[k] / d * k0
+                        sx += ux * f
+                        sy += uy * f
+                    else:
+                        s = src_b[k]
+                        f = F[k] * r2[k] / d * ((mu[i] + mu[s]) / (rho[i] * rho[s]))
+                        fb = m[s] * f
+                        sx += fb * ux
+                        sy += fb * uy
+            out[i, 0] = sx
+            out[i, 1] = sy
+        return out
+
+    @_pjit
+    def density_g(gi, a, src_b, W, m, uniform, n):
+        ff0, fi0, bptr, bk = gi
+        out = np.zeros(n)
+        for i in prange(n):
+            s = 0.0
+            for e in range(bptr[i], bptr[i + 1]):
+                k = bk[e]
+                s += W[k] if uniform else m[a[k]] * W[k]
+            for rng in range(2):
+                k0 = ff0[i] if rng == 0 else fi0[i]
+                k1 = ff0[i + 1] if rng == 0 else fi0[i + 1]
+                for k in range(k0, k1):
+                    s += W[k] if uniform else m[src_b[k]] * W[k]
+            out[i] = s
+        if uniform:
+            out *= m[0]
+        return out
+
+    @_pjit
+    def fickian_g(gi, a, src_b, W, gx, gy, V, W_dx, R, uniform, n):
+        ff0, fi0, bptr, bk = gi
+        out = np.zeros((n, 2))
+        for i in prange(n):
+            sx = 0.0
+            sy = 0.0
+            for e in range(bptr[i], bptr[i + 1]):
+                k = bk[e]
+                ratio = W[k] / W_dx
+                sq = ratio * ratio
+                f = 1.0 + R * (sq * sq)
+                if uniform:
+                    sx -= f * gx[k]
+                    sy -= f * gy[k]
+                else:
+                    va = -V[a[k]] * f
+                    sx += va * gx[k]
+                    sy += va * gy[k]
+            for rng in range(2):
+                k0 = ff0[i] if rng == 0 else fi0[i]
+                k1 = ff0[i + 1] if rng == 0 else fi0[i + 1]
+                for k in range(k0, k1):
+                    ratio = W[k] / W_dx
+                    sq = ratio * ratio
+                    f = 1.0 + R * (sq * sq)
+                    if uniform:
+                        sx += f * gx[k]
+                        sy += f * gy[k]
+                    else:
+                        vb = V[src_b[k]] * f
+                        sx += vb * gx[k]
+                        sy += vb * gy[k]
+            out[i, 0] = sx
+            out[i, 1] = sy
+        if uniform:
+            out *= V[0]
+        return out
+
+    @_pjit
+    def ppe_data_g(gi, a, slot_a, slot_b, slot_diag, indptr, c_f, c_r, w, nnz):
+        """:func:`ppe_data` row by row: row i's slots are written only by i's pairs."""
+        ff0, fi0, bptr, bk = gi
+        n = indptr.shape[0] - 1
+        data = np.zeros(nnz + 1)
+        for i in prange(n):
+            for rng in range(2):
+                k0 = ff0[i] if rng == 0 else fi0[i]
+                k1 = ff0[i + 1] if rng == 0 else fi0[i + 1]
+                for k in range(k0, k1):
+                    sl = slot_a[k]
+                    if sl < nnz:  # nnz: a particle's own image (dropped)
+                        data[sl] += -w[i] * c_f[k]
+            for e in range(bptr[i], bptr[i + 1]):
+                k = bk[e]
+                data[slot_b[k]] -= w[i] * c_r[k]
+            s = 0.0
+            for e in range(indptr[i], indptr[i + 1]):
+                s += data[e]
+            data[slot_diag[i]] = -s
+        return data[:nnz]

@@ -69,9 +69,15 @@ def fickian_displacement_pairs(plist, v: np.ndarray, dt: float, V: np.ndarray,
     if plist.backend == "numba" and n_exp == 4:  # one compiled pass (sphlab.pairloops)
         from . import pairloops
 
-        grad_C = pairloops.fickian(plist.a, plist.b, plist.src_b, plist.n_ff, W,
-                                   plist.gx, plist.gy, np.asarray(V, dtype=float), W_dx,
-                                   float(R), bool(uniform), plist.n_fluid)
+        V = np.asarray(V, dtype=float)
+        if plist.gather_index is not None:  # per particle, in parallel (the same)
+            grad_C = pairloops.fickian_g(plist.gather_index, plist.a, plist.src_b, W,
+                                         plist.gx, plist.gy, V, W_dx, float(R),
+                                         bool(uniform), plist.n_fluid)
+        else:
+            grad_C = pairloops.fickian(plist.a, plist.b, plist.src_b, plist.n_ff, W,
+                                       plist.gx, plist.gy, V, W_dx, float(R),
+                                       bool(uniform), plist.n_fluid)
         return -D[:, None] * grad_C
 
     def f_ab(s: slice) -> np.ndarray:

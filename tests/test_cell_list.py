@@ -129,3 +129,59 @@ def test_default_search_follows_the_backend():
     assert PairList(setup.bounds, setup.sides, kern, h, backend="numpy").search == "kdtree"
     with pytest.raises(ValueError, match="accepted"):
         PairList(setup.bounds, setup.sides, kern, h, search="octree")
+
+
+def _operators(pl, setup):
+    from sphlab import operators as op
+    from sphlab.shifting import fickian_displacement_pairs
+
+    m, rho, mu = setup.m, setup.rho, setup.mu
+    V = m / rho
+    p = np.sin(3 * setup.x[:, 0]) * np.cos(2 * setup.x[:, 1])
+    lap = registry.create("laplacians", "cleary_monaghan")
+    v_xy = op.velocity_components(pl, setup.v)
+    r = {}
+    for u in (True, False):
+        r[f"div{u}"] = op.divergence_pairs(pl, v_xy, V, uniform=u)
+        r[f"grad{u}"] = op.gradient_pairs(pl, p, V, uniform=u)
+        r[f"points{u}"] = op.gradient_of_points(pl, v_xy[0], V, uniform=u)
+        r[f"visc{u}"] = op.morris_viscosity_pairs(pl, v_xy, m, rho, mu, 1e-4, uniform=u)
+        r[f"density{u}"] = op.summation_density_pairs(pl, V, 1.7, uniform=u)
+        r[f"fick{u}"] = fickian_displacement_pairs(pl, setup.v, 1e-3, V, setup.dx,
+                                                   uniform=u)
+    r["harmonic"] = op.gradient_pairs(pl, p, V, pair_weight=2.0 / (pl.at_a(rho)
+                                                                   + pl.at_b(rho)))
+    r["symmetric"] = op.gradient_symmetric_pairs(pl, p, m, rho)
+    for sym in (True, False):
+        K, w = op.assemble_ppe(pl, lap, m, rho, symmetric_pairs=sym)
+        r[f"K{sym}"] = K.data.copy()
+    for k in PairList._GEOMETRY:
+        r[k] = getattr(pl, k).copy()
+    return r
+
+
+@pytest.mark.parametrize("sides", ["no_slip", "periodic"])
+@pytest.mark.parametrize("two_phase", [False, True])
+def test_per_particle_sums_equal_the_pair_loops_to_the_bit(sides, two_phase):
+    """On the cell list's pairs the parallel per-particle sums (pairloops *_g) add the
+    terms of the serial pair-by-pair loops in the same order: the same to the bit, on
+    one thread and on two."""
+    setup = _setup(900, sides=sides, two_phase=two_phase)
+    _, pc = _pair_lists(setup)
+    assert pc.gather_index is not None
+    gathered = {}
+    before = numba.get_num_threads()
+    try:
+        for t in sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)}):
+            numba.set_num_threads(t)
+            gathered[t] = _operators(pc, setup)
+    finally:
+        numba.set_num_threads(before)
+    index, pc.gather_index = pc.gather_index, None  # the serial pair loops
+    pc.update(setup.x)
+    serial = _operators(pc, setup)
+    pc.gather_index = index
+    for res in gathered.values():
+        assert res.keys() == serial.keys()
+        for k, v in serial.items():
+            assert np.array_equal(res[k], v), k
