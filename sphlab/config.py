@@ -99,6 +99,10 @@ class NumericsCfg(_Strict):
     pair_backend: Literal["auto", "numpy", "numba"] = Field(
         "auto", description="the fused step's pair loops: numba (compiled, pip install "
         "'sphlab[fast]'), numpy, or auto (numba when installed); equal to round-off")
+    threads: int | None = Field(
+        None, ge=0, description="threads of the compiled neighbour search and pair loops "
+        "(numba): unset = the environment variable SPHLAB_THREADS, else 1; 0 = all cores; "
+        "the results do not depend on it")
     gradient_correction: Literal["none", "renormalised"] = Field(
         "none", description="kernel-gradient correction L_i = M_i^-1 (Bonet & Lok 1999) of "
         "the divergence, the pressure gradient and the shift's velocity gradients")

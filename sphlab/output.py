@@ -130,6 +130,8 @@ def run_dataset(sim, partial: bool = False) -> xr.Dataset:
         "median_step_seconds": float(np.median(steps)) if steps.size else 0.0,
         "two_phase_path": int(not sim.stepper.uniform),
         "pair_backend": str(sim.stepper.plist.backend),
+        "neighbour_search": str(sim.stepper.plist.search),
+        "threads": int(sim.stepper.threads),
     }
     for group, obj in (("kernel", sim.kernel), ("laplacian", sim.laplacian),
                        ("solver", sim.solver), ("scene", sim.scene),

@@ -15,6 +15,8 @@ particles and images, those indexed by ``src_b`` fluid particles only.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 try:  # pragma: no cover - depends on the environment
@@ -45,6 +47,42 @@ def resolve(backend: str) -> str:
     if backend == "auto":
         return "numba" if available() else "numpy"
     return backend
+
+
+#: the environment variable giving the compiled loops' thread count when the run's
+#: ``numerics.threads`` does not
+THREADS_ENV = "SPHLAB_THREADS"
+
+
+def resolve_threads(threads: int | None = None) -> int:
+    """Threads of the compiled loops: ``threads`` (``numerics.threads``), else
+    ``$SPHLAB_THREADS``, else 1; 0 = every thread numba may use
+    (``NUMBA_NUM_THREADS``, by default the cores). More than numba may use are capped
+    there. 1 without numba. Results do not depend on it (the parallel loops sum per
+    particle in a fixed order)."""
+    if threads is None:
+        env = os.environ.get(THREADS_ENV, "").strip()
+        if not env:
+            threads = 1
+        else:
+            try:
+                threads = int(env)
+            except ValueError:
+                raise ValueError(f"{THREADS_ENV}={env!r}: a whole number >= 0 expected "
+                                 "(0 = all cores)") from None
+    if threads < 0:
+        raise ValueError(f"threads = {threads}: a whole number >= 0 expected "
+                         "(0 = all cores)")
+    if numba is None:
+        return 1
+    top = int(numba.config.NUMBA_NUM_THREADS)
+    return top if threads == 0 else min(int(threads), top)
+
+
+def set_threads(n: int) -> None:
+    """Let the compiled loops of this thread use n threads (numba.set_num_threads)."""
+    if numba is not None and numba.get_num_threads() != n:
+        numba.set_num_threads(n)
 
 
 def kernel_code(kernel) -> int:

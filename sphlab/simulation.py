@@ -80,7 +80,7 @@ def numerics_from(cfg: RunConfig) -> Numerics:
                     boundary_layer=n.boundary_layer, viscosity_eta=n.viscosity_eta,
                     geometry=n.geometry, two_phase=n.two_phase,
                     interface_density=n.interface_density,
-                    pair_backend=n.pair_backend,
+                    pair_backend=n.pair_backend, threads=n.threads,
                     gradient_correction=n.gradient_correction,
                     viscous_term=n.viscous_term,
                     shifting=cfg.shifting.method,

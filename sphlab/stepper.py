@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from . import correction
+from . import correction, pairloops
 from . import free_surface as _fs
 from . import operators as op
 from .compat import check_compatible
@@ -96,6 +96,10 @@ class Numerics:
     #: the fused path's pair loops: ``numba`` (compiled, one pass per operator),
     #: ``numpy``, or ``auto`` (numba when installed); the same results to round-off
     pair_backend: str = "auto"
+    #: threads of the compiled loops (neighbour search, pair loops): None = the
+    #: environment variable SPHLAB_THREADS, else 1; 0 = all cores
+    #: (sphlab.pairloops.resolve_threads); the results do not depend on it
+    threads: int | None = None
     #: kernel-gradient correction of the divergence, the pressure gradient and the
     #: shift's velocity gradients: ``none`` | ``renormalised`` (L_i = M_i^{-1},
     #: sphlab.correction)
@@ -259,6 +263,8 @@ class ISPHStepper:
                               skin=self.num.neighbour_skin * self.h,
                               boundary=boundary, backend=self.num.pair_backend)
         self.plist.set_constants(self.m, self.rho, self.mu, self.V)
+        #: the compiled loops' thread count, set at every step (numerics.threads)
+        self.threads = pairloops.resolve_threads(self.num.threads)
         self._last_pairs: Pairs | None = None
         self._last_from_plist = False
         self._t_geom = 0.0  # the time of the last step's geometry (wall positions)
@@ -491,6 +497,7 @@ class ISPHStepper:
     # ------------------------------------------------------------------ the step
     def step(self, state: State) -> StepReport:
         """Advance ``state`` in place by dt; returns what the step measured."""
+        pairloops.set_threads(self.threads)
         with blas_threads(BLAS_THREADS):
             if self.walls is not None:
                 return self._step_walls(state)

@@ -185,3 +185,56 @@ def test_per_particle_sums_equal_the_pair_loops_to_the_bit(sides, two_phase):
         assert res.keys() == serial.keys()
         for k, v in serial.items():
             assert np.array_equal(res[k], v), k
+
+
+# --------------------------------------------------------------------------- threads
+def test_thread_count_from_config_environment_or_default(monkeypatch):
+    from sphlab import pairloops
+
+    top = numba.config.NUMBA_NUM_THREADS
+    monkeypatch.delenv(pairloops.THREADS_ENV, raising=False)
+    assert pairloops.resolve_threads(None) == 1
+    assert pairloops.resolve_threads(0) == top
+    assert pairloops.resolve_threads(10**6) == top
+    monkeypatch.setenv(pairloops.THREADS_ENV, "0")
+    assert pairloops.resolve_threads(None) == top
+    assert pairloops.resolve_threads(1) == 1  # the config's value wins
+    monkeypatch.setenv(pairloops.THREADS_ENV, "two")
+    with pytest.raises(ValueError, match="SPHLAB_THREADS='two'"):
+        pairloops.resolve_threads(None)
+    with pytest.raises(ValueError, match=">= 0"):
+        pairloops.resolve_threads(-1)
+    monkeypatch.setattr(pairloops, "numba", None)
+    assert pairloops.resolve_threads(4) == 1
+
+
+def test_runs_on_one_and_two_threads_are_identical_and_record_it(monkeypatch):
+    """A short spin-down (shifting, walls, searches) through the configuration: the same
+    dataset to the bit on one and two threads; the dataset records the thread count and
+    the search."""
+    from sphlab import config, pairloops
+    from sphlab.simulation import Simulation
+
+    monkeypatch.delenv(pairloops.THREADS_ENV, raising=False)
+    top = min(2, numba.config.NUMBA_NUM_THREADS)
+    out = {}
+    before = numba.get_num_threads()
+    try:
+        for t in sorted({1, top}):
+            cfg = config.resolve({"scene": {"name": "vortex_spindown"},
+                                  "shifting": {"method": "fickian"},
+                                  "numerics": {"threads": t}},
+                                 {"particles.n": 900, "time.t_end": 0.05,
+                                  "time.dt": 0.005})
+            sim = Simulation(cfg)
+            assert sim.run(progress=False).status == "ok"
+            assert sim.stepper.plist.n_builds >= 2  # a search during the run
+            ds = sim.dataset()
+            assert ds.attrs["threads"] == t and ds.attrs["neighbour_search"] == "cell_list"
+            out[t] = (sim.state.x.copy(), sim.state.v.copy(), sim.state.p.copy())
+    finally:
+        numba.set_num_threads(before)
+    for u, v in zip(out[1], out[top], strict=True):
+        assert np.array_equal(u, v)
+    with pytest.raises(config.ConfigError, match="threads"):
+        config.resolve({"scene": {"name": "vortex_spindown"}, "numerics": {"threads": -1}})
