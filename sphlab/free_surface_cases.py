@@ -57,6 +57,104 @@ def koshizuka_oka_front() -> tuple[np.ndarray, np.ndarray]:
     return _table("koshizuka_oka1996_surge_front.csv")
 
 
+#: Lobovsky et al. (2014), H = 300 mm: sensor -> its height on the far wall / H
+LOBOVSKY_SENSORS = {1: 0.01, 3: 0.1, 4: 8.0 / 30.0}
+#: their geometry: tank length / H, column length / H
+LOBOVSKY_TANK, LOBOVSKY_COLUMN = 1.61 / 0.3, 0.6 / 0.3
+#: a sensor counts as wet once p / (rho g H) exceeds this (the experiment's records
+#: start at 0.00-0.02)
+ARRIVAL_PRESSURE = 0.1
+
+
+def lobovsky_wall_pressure(sensor: int) -> tuple[np.ndarray, np.ndarray]:
+    """(tau = t sqrt(g/H), p / (rho g H)) at a sensor of Lobovsky et al. (2014)."""
+    return _table(f"lobovsky2014_wall_pressure_sensor{sensor}.csv")
+
+
+def is_lobovsky_geometry(bounds, a: float, height: float) -> bool:
+    """Whether the box and the column are Lobovsky et al.'s, to 1 %."""
+    x0, x1 = bounds[0], bounds[1]
+    return (abs((x1 - x0) / height / LOBOVSKY_TANK - 1.0) < 0.01
+            and abs(a / height / LOBOVSKY_COLUMN - 1.0) < 0.01)
+
+
+def lobovsky_probes(ds: Any, bounds, height: float) -> dict[int, int]:
+    """Sensor -> index of the run's probe that sits at it: on the far wall (within one
+    particle spacing of it) at the sensor's height (within 0.005 H)."""
+    if "probe_x" not in ds or not ds.sizes.get("probe", 0):
+        return {}
+    dx = float(ds.attrs.get("dx", 0.0)) or 0.01 * height
+    px, py = ds["probe_x"].values, ds["probe_y"].values - bounds[2]
+    out = {}
+    for sensor, zeta in LOBOVSKY_SENSORS.items():
+        hit = np.flatnonzero((bounds[1] - px <= dx) & (np.abs(py / height - zeta) <= 0.005))
+        if hit.size:
+            out[sensor] = int(hit[0])
+    return out
+
+
+def _arrival(tau: np.ndarray, p: np.ndarray) -> float:
+    wet = np.flatnonzero(np.nan_to_num(p, nan=0.0) > ARRIVAL_PRESSURE)
+    return float(tau[wet[0]]) if wet.size else float("nan")
+
+
+def impact_pressure_metrics(ds: Any, bounds, height: float, g: float, rho: float
+                            ) -> dict[str, float]:
+    """The far-wall pressure at Lobovsky et al.'s sensors against the experiment, for each
+    sensor a probe sits at: arrival (first tau with p / (rho g H) > ARRIVAL_PRESSURE) minus
+    the experiment's, in units of sqrt(H/g); the peak p / (rho g H) over the run's time
+    range over the experiment's peak over the same range; and the mean over the
+    experiment's record from its arrival + 0.5 to the run's end (relative error), where
+    that window is at least 0.2 long."""
+    out: dict[str, float] = {}
+    t = ds["time"].values
+    tau = t * math.sqrt(g / height)
+    for sensor, k in lobovsky_probes(ds, bounds, height).items():
+        p = ds["probe_pressure"].values[:, k] / (rho * g * height)
+        tau_e, p_e = lobovsky_wall_pressure(sensor)
+        arr_e = _arrival(tau_e, p_e)
+        out[f"impact_arrival_error_sensor{sensor}"] = _arrival(tau, p) - arr_e
+        span = tau_e <= tau[-1]
+        out[f"impact_peak_ratio_sensor{sensor}"] = (
+            float(np.nanmax(p)) / float(np.max(p_e[span])) if span.any() else float("nan"))
+        lo, hi = arr_e + 0.5, min(float(tau[-1]), float(tau_e[-1]))
+        if hi - lo >= 0.2:  # time averages over the window (the records are not uniform)
+            grid = np.linspace(lo, hi, 400)
+            mean_e = float(np.mean(np.interp(grid, tau_e, p_e)))
+            mean = float(np.mean(np.interp(grid, tau, np.nan_to_num(p, nan=0.0))))
+            out[f"impact_mean_error_sensor{sensor}"] = mean / mean_e - 1.0
+    return out
+
+
+def impact_figure(ds: Any, bounds, height: float, g: float, rho: float, path: Path
+                  ) -> Path | None:
+    """The far-wall pressure at Lobovsky et al.'s sensors: the run against the experiment."""
+    import matplotlib.pyplot as plt
+
+    sensors = lobovsky_probes(ds, bounds, height)
+    if not sensors:
+        return None
+    tau = ds["time"].values * math.sqrt(g / height)
+    fig, axes = plt.subplots(1, len(sensors), figsize=(4.2 * len(sensors), 3.4),
+                             squeeze=False, constrained_layout=True)
+    for ax, (sensor, k) in zip(axes.flat, sensors.items(), strict=True):
+        tau_e, p_e = lobovsky_wall_pressure(sensor)
+        ax.plot(tau_e, p_e, "k-", lw=1.2, label="Lobovsky et al. 2014")
+        ax.plot(tau, ds["probe_pressure"].values[:, k] / (rho * g * height), "C0-", lw=0.8,
+                label="SPH")
+        ax.set_xlim(0.0, max(float(tau[-1]), 3.0) * 1.05)
+        ax.set_title(f"sensor {sensor}: y = {LOBOVSKY_SENSORS[sensor]:.3g} H", fontsize=9)
+        ax.set_xlabel("tau = t sqrt(g/H)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    axes.flat[0].set_ylabel("p / (rho g H)")
+    fig.suptitle(f"far-wall pressure, H/dx = {height / float(ds.attrs['dx']):.0f}, "
+                 f"N = {ds.sizes['particle']}", fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 # --------------------------------------------------------------------------- dam break
 def dam_break_diagnostics(x: np.ndarray, V: np.ndarray, bounds, dx: float
                           ) -> dict[str, float]:

@@ -305,6 +305,62 @@ def test_dam_break_metrics_against_the_tables():
     assert len(fsc.koshizuka_oka_front()[0]) == 9
 
 
+def test_impact_metrics_against_lobovsky():
+    """The far-wall metrics read the bundled records at the probes that sit at the
+    sensors: the experiment itself scores 0 (arrival, mean) and 1 (peak ratio); the same
+    record 0.2 later and 20 % higher scores 0.2 and 1.2; a probe off the sensors and a
+    geometry other than Lobovsky's give nothing."""
+    import xarray as xr
+
+    from sphlab import free_surface_cases as fsc
+
+    H, g, rho = 0.3, 9.81, 1000.0
+    bounds = (0.0, 1.61, 0.0, 0.6)
+    assert fsc.is_lobovsky_geometry(bounds, 0.6, H)
+    assert not fsc.is_lobovsky_geometry(bounds, 0.3, H)
+    assert not fsc.is_lobovsky_geometry((0.0, 0.2286, 0.0, 0.17), 0.05715, 0.1143)
+    t = np.linspace(0.0, 1.2, 6001)
+    tau = t * np.sqrt(g / H)
+    sensors = (1, 3, 4)
+    heights = [fsc.LOBOVSKY_SENSORS[k] * H for k in sensors] + [0.2]  # last: no sensor
+    for shift, scale in ((0.0, 1.0), (0.2, 1.2)):
+        cols = [scale * np.interp(tau - shift, *fsc.lobovsky_wall_pressure(k)) for k in
+                sensors]
+        P = np.column_stack(cols + [np.ones_like(t)]) * rho * g * H
+        ds = xr.Dataset({"probe_pressure": (("time", "probe"), P)},
+                        coords={"time": t, "probe_x": ("probe", [1.6097] * 4),
+                                "probe_y": ("probe", heights)},
+                        attrs={"dx": 0.015})
+        assert fsc.lobovsky_probes(ds, bounds, H) == {1: 0, 3: 1, 4: 2}
+        m = fsc.impact_pressure_metrics(ds, bounds, H, g, rho)
+        for k in sensors:
+            # (within the records' spacing near the rise, 0.045: a scaled rise crosses
+            # the 0.1 threshold a little earlier)
+            assert abs(m[f"impact_arrival_error_sensor{k}"] - shift) < 0.05, (k, m)
+            assert abs(m[f"impact_peak_ratio_sensor{k}"] - scale) < 0.02, (k, m)
+        if shift == 0.0:  # (a shifted record's window mean is not 1.2 x the record's)
+            for k in sensors:
+                assert abs(m[f"impact_mean_error_sensor{k}"]) < 0.02, (k, m)
+        assert not any("sensor2" in key for key in m)
+
+
+def test_lobovsky_config_runs_and_reports_the_impact_metrics(tmp_path):
+    """The shipped impact case runs (a few steps) and its dataset carries the sensors'
+    metrics (NaN arrival before the surge gets there), not the Martin & Moyce ones."""
+    import xarray as xr
+
+    from sphlab.cli import main
+
+    out = tmp_path / "lob.nc"
+    rc = main(["run", "configs/reference/dam_break_lobovsky.yaml", "-o", str(out),
+               "--no-plots", "--no-progress", "--set", "time.t_end=0.01"])
+    assert rc == 0
+    attrs = xr.load_dataset(out).attrs
+    assert {f"metric_impact_peak_ratio_sensor{k}" for k in (1, 3, 4)} <= set(attrs)
+    assert np.isnan(attrs["metric_impact_arrival_error_sensor1"])
+    assert not any("martin_moyce" in k for k in attrs)
+
+
 def test_elliptic_drop_exact_solution():
     """The semi-axis ODE: short times follow a = R exp(-A0 t) (A nearly constant while
     a ~ b); once a < b, dA/dt < 0 and the drop stretches more slowly than that."""

@@ -915,6 +915,9 @@ class Box(Scene):
         fill = self._fill_specs[0]
         if self.reference == "dam_break":
             a, height = fill.bounds[1] - fill.bounds[0], fill.bounds[3] - fill.bounds[2]
+            if fsc.is_lobovsky_geometry(self._bounds, a, height):
+                return fsc.impact_pressure_metrics(ds, self._bounds, height, g,
+                                                   self.density)
             return fsc.dam_break_metrics(ds, a, height, g)
         if self.reference == "elliptic_drop":
             return fsc.drop_metrics(ds, fill.radius, self._profile.A)
@@ -1013,6 +1016,10 @@ class Box(Scene):
         g = -float(self.body_acceleration(_config_gravity(ds))[1])
         if self.reference == "dam_break":
             a, height = fill.bounds[1] - fill.bounds[0], fill.bounds[3] - fill.bounds[2]
+            if fsc.is_lobovsky_geometry(self._bounds, a, height):
+                path = fsc.impact_figure(ds, self._bounds, height, g, self.density,
+                                         outdir / f"{stem}_impact.png")
+                return [path] if path is not None else []
             return [fsc.dam_break_figure(ds, a, height, g, outdir / f"{stem}_front.png")]
         if self.reference == "elliptic_drop":
             return [fsc.drop_figure(ds, fill.radius, self._profile.A,
