@@ -178,6 +178,26 @@ def _compare(t_model: np.ndarray, q_model: np.ndarray, t_exp: np.ndarray,
     return float(np.max(rel)), float(np.sqrt(np.mean(rel**2))), int(sel.sum())
 
 
+def _time_offset(T: np.ndarray, Z: np.ndarray, T_e: np.ndarray, Z_e: np.ndarray,
+                 t_max: float) -> tuple[float, float]:
+    """The time lead dT (in units of T) of the model's front over the experiment's that
+    minimises the RMS relative error of Z_model(T_e - dT) against Z_e over the points
+    1 <= T_e <= t_max (the early points are left out: there the front has barely moved),
+    searched on [-1, 1] in steps of 0.005, and the max error with it. A positive dT: the
+    model is ahead by a constant time, as the experiments' gate opening would make it."""
+    sel = (T_e >= 1.0) & (T_e <= t_max + 1e-12)
+    best = (float("nan"), float("inf"), float("nan"))
+    for dT in np.arange(-1.0, 1.0 + 1e-9, 0.005):
+        Ts = T_e[sel] - dT
+        if not sel.any() or Ts.min() < T[0] or Ts.max() > T[-1]:
+            continue
+        rel = np.abs(np.interp(Ts, T, Z) - Z_e[sel]) / Z_e[sel]
+        rms = float(np.sqrt(np.mean(rel**2)))
+        if rms < best[1]:
+            best = (float(dT), rms, float(rel.max()))
+    return best[0], best[2]
+
+
 def dam_break_metrics(ds: Any, a: float, height: float, g: float,
                       t_max: float = T_MAX) -> dict[str, float]:
     """Errors of the front and the column height against the experiments (relative)."""
@@ -193,6 +213,8 @@ def dam_break_metrics(ds: Any, a: float, height: float, g: float,
         mx, rms, n = _compare(T, front / a, T_e, Z_e, t_max)
         out[f"front_error_{name}_max"], out[f"front_error_{name}_rms"] = mx, rms
         out[f"front_points_{name}"] = n
+        dT, mx_off = _time_offset(T, front / a, T_e, Z_e, t_max)
+        out[f"front_time_offset_{name}"], out[f"front_error_{name}_offset_max"] = dT, mx_off
     tau_e, eta_e = martin_moyce_height()
     mx, rms, n = _compare(tau, col / height, tau_e, eta_e, t_max / math.sqrt(2.0))
     out["height_error_martin_moyce_max"], out["height_error_martin_moyce_rms"] = mx, rms

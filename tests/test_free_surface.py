@@ -302,7 +302,18 @@ def test_dam_break_metrics_against_the_tables():
         assert abs(m["front_error_martin_moyce_max"] - expected) < 1e-3
         assert abs(m["height_error_martin_moyce_max"] - expected) < 1e-3
         assert m["front_points_martin_moyce"] == np.sum(T_e <= 3.0)
+        if scale == 1.0:
+            assert abs(m["front_time_offset_martin_moyce"]) < 1e-6
     assert len(fsc.koshizuka_oka_front()[0]) == 9
+    # a front that runs the experiment's course 0.3 earlier: a lead of 0.3, no error left
+    T = t * np.sqrt(2 * g / a)
+    ahead = np.interp(T + 0.3, T_e, Z_e) * a
+    ds = xr.Dataset({"front_position": ("time", ahead), "column_height": ("time", height)},
+                    coords={"time": t})
+    m = fsc.dam_break_metrics(ds, a, 2 * a, g)
+    assert m["front_error_martin_moyce_max"] > 0.1
+    assert abs(m["front_time_offset_martin_moyce"] - 0.3) < 1e-6
+    assert m["front_error_martin_moyce_offset_max"] < 2e-3
 
 
 def test_impact_metrics_against_lobovsky():
