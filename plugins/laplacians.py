@@ -313,6 +313,12 @@ class ExactProjection(_Composed):
     the checkerboards ((-1)^(i+j), (-1)^i, (-1)^j), which are then in the null space; a
     consistent right-hand side is orthogonal to them (y^T D = 0 there), and disorder lifts
     them to small eigenvalues.
+
+    ``stabilisation`` alpha (default 0: exact) blends in the Cleary-Monaghan Laplacian
+    L_cm, which sees the odd-even modes that D G barely does (pressure stabilisation in
+    the manner of Rhie & Chow / Brezzi & Pitkaeranta): diag(s) L = (1 - alpha) diag(s) D G
+    + alpha diag(V) L_cm, still symmetric negative semi-definite; the divergence after
+    the projection is then dt alpha (diag(V/s) L_cm - D G) p instead of the residual.
     """
 
     description = ("exact projection D diag(1/m) D^T diag(s): the stepper's divergence and "
@@ -323,6 +329,12 @@ class ExactProjection(_Composed):
     neumann = False
     own_gradient = True
     expected_order = 2.0  # lattice refinement (where G 1 = 0); see docs/operators.md
+
+    def __init__(self, stabilisation: float = 0.0) -> None:
+        super().__init__()
+        if not 0.0 <= stabilisation <= 1.0:
+            raise ValueError(f"stabilisation must be in [0, 1], got {stabilisation}")
+        self.stabilisation = float(stabilisation)
 
     def bind_numerics(self, numerics) -> None:
         pg = getattr(numerics, "pressure_gradient", "harmonic")
@@ -347,6 +359,11 @@ class ExactProjection(_Composed):
         S, M_inv = sp.diags(s), sp.diags(1.0 / m[:n])
         G = [(-(M_inv @ D_a.T @ S)).tocsr() for D_a in D]
         L = (D[0] @ G[0] + D[1] @ G[1]).tocsr()
+        alpha = self.stabilisation
+        if alpha > 0:
+            L_cm = ClearyMonaghan().assemble(pairs, m, rho).L  # diag(V) L_cm symmetric
+            L = (1.0 - alpha) * L + alpha * (sp.diags(m[:n] / rho[:n] / s) @ L_cm)
+        L = L.tocsr()
         L.sum_duplicates()
         return PoissonSystem(L=L, row_weights=s, symmetric=True, neumann=False,
                              gradient=(G[0], G[1]))

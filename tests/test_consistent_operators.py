@@ -204,23 +204,28 @@ def test_exact_projection_difference_image_columns_carry_the_hydrostatic_offsets
 
 
 def test_exact_projection_removes_the_divergence_where_the_taylor_form_cannot():
-    """First step of the quick spin-down (Poisson-disk particles, direct solver): after
-    the exact projection the RMS divergence is the part of div(v*) along the PPE's left
-    null vector (measured 2.9e-4 of the divergence before), after the Taylor Laplacian's
-    0.44 of it (0.99 over the rest of the run). (In a rough jittered box that part is
-    large: 0.75 against 0.45; docs/operators.md.)"""
+    """First step of the quick spin-down (Poisson-disk particles, direct solver at rtol
+    1e-12): after the exact projection with the adjoint gradient the RMS divergence is the
+    solver's residual (measured 1e-15 of the divergence before); with the difference
+    gradient it is the part of div(v*) along the PPE's left null vector (2.9e-4); after
+    the Taylor Laplacian 0.44 of it (0.99 over the rest of the run). docs/operators.md."""
     from sphlab.config import load
     from sphlab.simulation import Simulation
 
+    cfg = load(CONFIGS / "vortex_spindown.yaml", {"solver.name": "direct"}, quick=True)
+    sim = Simulation(cfg)  # the scene once (Poisson-disk placement), a stepper per operator
     ratio = {}
-    for lap in ("cleary_monaghan", "exact_projection"):
-        cfg = load(CONFIGS / "vortex_spindown.yaml", {"laplacian.name": lap,
-                                                      "solver.name": "direct"}, quick=True)
-        sim = Simulation(cfg)
-        rep = sim.stepper.step(sim.state)
+    for lap in ("cleary_monaghan", "exact_projection", "exact_projection_difference"):
+        st_ = ISPHStepper(sim.setup, sim.kernel, registry.create("laplacians", lap),
+                          registry.create("solvers", "direct", rtol=1e-12), sim.dt, sim.h,
+                          sim.stepper.num, sim.boundary)
+        rep = st_.step(State(x=sim.state.x.copy(), v=sim.state.v.copy(),
+                             p=sim.state.p.copy()))
         assert rep.solver_converged
         ratio[lap] = rep.divergence_after / rep.divergence_before
-    assert ratio["exact_projection"] < 1e-3 and ratio["cleary_monaghan"] > 0.3
+    assert ratio["exact_projection"] <= 1e-12
+    assert 1e-5 < ratio["exact_projection_difference"] < 1e-3
+    assert ratio["cleary_monaghan"] > 0.3
 
 
 @pytest.mark.parametrize("laplacian, solver, extra", [
@@ -228,6 +233,8 @@ def test_exact_projection_removes_the_divergence_where_the_taylor_form_cannot():
     ("fatehi_manzari", "gmres_ilu", {"gradient_correction": "renormalised"}),
     ("fatehi_manzari", "bicgstab_ilu", {}),
     ("exact_projection", "direct", {"gradient_correction": "renormalised"}),
+    ("exact_projection", "direct", {"divergence_weight": "mass"}),
+    ("exact_projection_difference", "direct", {"gradient_correction": "renormalised"}),
     ("cleary_monaghan", "direct", {"viscous_term": "consistent"}),
 ])
 def test_new_laplacians_fused_step_equals_reference_step(laplacian, solver, extra):
@@ -239,9 +246,10 @@ def test_new_laplacians_fused_step_equals_reference_step(laplacian, solver, extr
         out[path] = (s, [st_.step(s) for _ in range(3)])
     (sr, rr), (sf, rf) = out["reference"], out["fused"]
     assert all(r.solver_converged for r in rr + rf)
-    # iterative solvers: to their tolerance; the exact projection's PPE (condition ~1e4,
-    # its left null vector solved for as well) amplifies the paths' round-off to ~1e-8
-    exact = laplacian == "exact_projection"
+    # iterative solvers: to their tolerance; the difference-gradient exact projection's
+    # PPE (condition ~1e4, its left null vector solved for as well) amplifies the paths'
+    # round-off to ~1e-8 (the adjoint one stays at round-off: 1e-15 in v)
+    exact = laplacian == "exact_projection_difference"
     assert np.max(np.abs(sr.x - sf.x)) <= (1e-7 if exact else 1e-12)
     rtol = 1e-9 if solver == "direct" and not exact else 1e-5
     assert np.max(np.abs(sr.v - sf.v)) <= rtol * np.max(np.abs(sr.v))
@@ -291,3 +299,158 @@ def test_wall_particles_refuse_what_their_step_does_not_apply(num, laplacian, ne
                     registry.create("solvers", "direct"), dt=2e-3, h=1.3 * setup.dx,
                     numerics=Numerics(**num),
                     boundary=registry.create("boundaries", "wall_particles"))
+
+
+# --------------------------------------------------------------------------- adjoint G
+def _channel(n: int = 400, jitter: float = 0.3, seed: int = 4, ratio: float = 1.0
+             ) -> SceneSetup:
+    """A jittered box with periodic left/right sides and no-slip bottom/top walls (the top
+    one moving), optionally a second fluid (density ratio) in the upper half."""
+    setup = _box(n, jitter, seed)
+    sides = {"left": Side("periodic"), "right": Side("periodic"),
+             "bottom": Side("no_slip"), "top": Side("no_slip", velocity=0.2)}
+    rho = np.where(setup.x[:, 1] > 0.5, ratio, 1.0)
+    return SceneSetup(x=setup.x, v=setup.v, m=rho / setup.n, rho=rho, mu=setup.mu,
+                      phase=(rho != 1.0).astype(np.int8), bounds=setup.bounds, sides=sides,
+                      gravity=None, dx=setup.dx)
+
+
+@settings(max_examples=12, deadline=None)
+@given(jitter=st.floats(0.0, 0.4), seed=st.integers(0, 2**16),
+       mode=st.sampled_from(["none", "renormalised"]),
+       weight=st.sampled_from(["volume", "mass"]), ratio=st.sampled_from([1.0, 3.0]),
+       periodic=st.booleans())
+def test_exact_projection_gradient_is_minus_the_adjoint_of_the_steppers_divergence(
+        jitter, seed, mode, weight, ratio, periodic):
+    """<v, G p>_m = -<D v, p>_s for random v and p (s = V, or m/rho^2 with the mass
+    weight), D the linear part of the stepper's own divergence (images' velocity map,
+    the correction), G the gradient the exact projection hands the corrector."""
+    setup = _channel(144, jitter, seed, ratio) if periodic else _box(144, jitter, seed)
+    st_ = _stepper(setup, "exact_projection", gradient_correction=mode,
+                   divergence_weight=weight)
+    pairs = st_.pairs(setup.x)
+    _, L_div, _ = st_.gradient_correction(pairs)
+    system = st_.laplacian.assemble(pairs, st_._all(pairs, st_.m), st_._all(pairs, st_.rho))
+    rng = np.random.default_rng(seed)
+    v, p = rng.standard_normal((setup.n, 2)), rng.standard_normal(setup.n)
+    Dv = st_.divergence(pairs, v, L=L_div) - st_.divergence(pairs, 0.0 * v, L=L_div)
+    Gp = np.column_stack([G_a @ p for G_a in system.gradient])
+    s = st_.m / st_.rho**2 if weight == "mass" else st_.V
+    assert np.allclose(system.row_weights, s)
+    lhs, rhs = float(np.sum(st_.m[:, None] * v * Gp)), -float(np.sum(s * Dv * p))
+    scale = np.linalg.norm(st_.m[:, None] * v) * np.linalg.norm(Gp)
+    assert abs(lhs - rhs) <= 1e-12 * scale
+    # and L = D G: the stepper's divergence of G p (a linear field of the fluid only)
+    assert np.allclose(system.L @ p, st_.divergence(pairs, Gp, L=L_div)
+                       - st_.divergence(pairs, 0.0 * v, L=L_div),
+                       rtol=0, atol=1e-11 * np.max(np.abs(system.L @ p)))
+
+
+@pytest.mark.parametrize("path", ["reference", "fused"])
+@pytest.mark.parametrize("mode", ["none", "renormalised"])
+def test_exact_projection_removes_the_divergence_to_the_solver_tolerance(path, mode):
+    """Three steps in a jittered box with periodic sides and no-slip walls (one moving),
+    two fluids: the divergence after the projection is the solver's residual with the
+    adjoint gradient (<= 1e-10 of the divergence before at rtol 1e-12); the
+    difference-gradient composition leaves the part along its left null vector."""
+    setup = _channel(ratio=2.0)
+    ratio = {}
+    for lap in ("exact_projection", "exact_projection_difference"):
+        st_ = _stepper(setup, lap, pair_path=path, gradient_correction=mode)
+        st_.solver.rtol = 1e-12
+        s = _state(setup)
+        reps = [st_.step(s) for _ in range(3)]
+        assert all(r.solver_converged for r in reps)
+        ratio[lap] = max(r.divergence_after / r.divergence_before for r in reps)
+    assert ratio["exact_projection"] <= 1e-10
+    assert ratio["exact_projection_difference"] > 1e-5
+
+
+def test_exact_projection_is_accepted_by_cg_solvers_and_reaches_their_tolerance():
+    """diag(s) L is symmetric negative semi-definite: the CG-type solvers take it (no null
+    space: constants are not in it) and reach their rtol; the divergence ratio is then
+    that rtol (the right-hand side is the divergence)."""
+    for solver in ("pyamg_cg", "pyamg_rs", "cg_jacobi"):
+        check_compatible(registry.get_plugin_class("laplacians", "exact_projection"),
+                         registry.get_plugin_class("solvers", solver))
+    setup = _channel()
+    st_ = _stepper(setup, "exact_projection", "pyamg_cg")
+    st_.solver.rtol, st_.solver.maxiter = 1e-9, 2000
+    s = _state(setup)
+    for _ in range(2):
+        rep = st_.step(s)
+        assert rep.solver_converged
+        assert rep.divergence_after <= 2e-9 * rep.divergence_before
+
+
+def test_exact_projection_declares_what_the_contract_suite_checks():
+    """Not Neumann (G 1 != 0 on disordered particles): the constant check does not apply
+    and L 1 != 0; positive semi-definite without the M-matrix signs: the structure check
+    measures eigenvalues and catches a sign-flipped copy."""
+    from sphlab_plugins.laplacians import ExactProjection
+
+    from sphlab.testing import checks_for
+
+    names = {c.name for c in checks_for(ExactProjection)}
+    assert "laplacian_constant_exact" not in names and "laplacian_symmetry" in names
+
+    class Flipped(ExactProjection):
+        def assemble(self, pairs, m, rho):
+            system = super().assemble(pairs, m, rho)
+            system.L = -system.L
+            return system
+
+    structure = next(c for c in checks_for(Flipped) if c.name == "laplacian_matrix_structure")
+    assert not structure.run(Flipped()).passed
+    assert structure.run(ExactProjection()).passed
+    setup = _box()
+    st_ = _stepper(setup, "exact_projection")
+    pairs = st_.pairs(setup.x)
+    system = st_.laplacian.assemble(pairs, st_._all(pairs, st_.m), st_._all(pairs, st_.rho))
+    assert np.max(np.abs(system.L @ np.ones(setup.n))) > 1e-3 * abs(system.L).max()
+
+
+@pytest.mark.parametrize("config, sets, needle", [
+    ("reference/hydrostatic.yaml", [], "boundary.name = 'hydrostatic_ghosts'.*accepted"),
+    ("reference/taylor_green.yaml", ["numerics.pressure_gradient=symmetric"],
+     "numerics.pressure_gradient = 'symmetric'.*accepted"),
+    ("reference/dam_break.yaml", ["boundary.name=mirror_ghosts"],
+     "free_surface.detection.*accepted"),
+])
+def test_exact_projection_refusals_exit_2_naming_the_key(tmp_path, capsys, config, sets,
+                                                          needle):
+    import re
+
+    out = tmp_path / "run.nc"
+    args = ["run", str(CONFIGS / config), "--quick", "--no-plots", "-o", str(out),
+            "--set", "laplacian.name=exact_projection", "--set", "solver.name=direct"]
+    for s in sets:
+        args += ["--set", s]
+    rc = main(args)
+    err = capsys.readouterr().err
+    assert rc == 2 and not out.exists()
+    assert re.search(needle, err.replace("\n", " ")), err
+
+
+def test_exact_projection_stabilisation_blends_in_the_taylor_laplacian():
+    """laplacian.stabilisation alpha: diag(s) L = (1 - alpha) diag(s) D G + alpha diag(V)
+    L_cm, symmetric; alpha = 0 is the exact operator; out of [0, 1] is refused."""
+    setup = _channel(144, ratio=2.0)
+    st_ = _stepper(setup, "exact_projection", divergence_weight="mass")
+    pairs = st_.pairs(setup.x)
+    m_all, rho_all = st_._all(pairs, st_.m), st_._all(pairs, st_.rho)
+    systems = {}
+    for alpha in (0.0, 0.25, 1.0):
+        lap = registry.create("laplacians", "exact_projection", stabilisation=alpha)
+        lap.bind_numerics(st_.num)
+        systems[alpha] = lap.assemble(pairs, m_all, rho_all)
+    L_cm = registry.create("laplacians", "cleary_monaghan").assemble(pairs, m_all, rho_all).L
+    s = systems[0.0].row_weights
+    WL = {a: (sp_.L.multiply(s[:, None])).toarray() for a, sp_ in systems.items()}
+    assert np.allclose(WL[1.0], (L_cm.multiply(st_.V[:, None])).toarray(), rtol=0,
+                       atol=1e-12 * np.abs(WL[1.0]).max())
+    assert np.allclose(WL[0.25], 0.75 * WL[0.0] + 0.25 * WL[1.0], rtol=0,
+                       atol=1e-12 * np.abs(WL[0.0]).max())
+    assert np.allclose(WL[0.25], WL[0.25].T, rtol=0, atol=1e-12 * np.abs(WL[0.25]).max())
+    with pytest.raises(ValueError, match="stabilisation"):
+        registry.create("laplacians", "exact_projection", stabilisation=1.5)

@@ -530,9 +530,11 @@ def _laplacian_constant_exact(lap: Laplacian, case) -> list[Item]:
 
 
 def _laplacian_structure(lap: Laplacian, case) -> list[Item]:
-    """Matrix structure: finite entries, zero row sums; for ``definite`` Laplacians the
-    sign structure of an M-matrix (off-diagonal >= 0, diagonal <= 0, so -diag(w) L is
-    positive semi-definite when it is symmetric). Relative to each row's sum |L_ij|."""
+    """Matrix structure: finite entries, zero row sums (a ``neumann`` Laplacian); for
+    ``definite`` Laplacians the sign structure of an M-matrix (off-diagonal >= 0, diagonal
+    <= 0, so -diag(w) L is positive semi-definite when it is symmetric), or, declaring
+    ``m_matrix = False``, the eigenvalues of the symmetric part of -diag(w) L (>= 0
+    relative to the largest). Relative to each row's sum |L_ij|."""
     cloud, system = _structure_system(lap, case)
     L = system.L.tocoo()
     items = []
@@ -542,9 +544,16 @@ def _laplacian_structure(lap: Laplacian, case) -> list[Item]:
     row_abs = np.bincount(L.row, weights=np.abs(L.data), minlength=cloud.n)
     row_abs = np.where(row_abs > 0, row_abs, 1.0)
     row_sum = np.bincount(L.row, weights=L.data, minlength=cloud.n)
-    items.append(Item("max |row sum| / row sum |L_ij|", float(np.max(np.abs(row_sum) / row_abs)),
-                      ROUNDING_BOUND))
-    if lap.definite:
+    if getattr(lap, "neumann", True):
+        items.append(Item("max |row sum| / row sum |L_ij|",
+                          float(np.max(np.abs(row_sum) / row_abs)), ROUNDING_BOUND))
+    if lap.definite and not getattr(lap, "m_matrix", True):
+        K = -(system.L.toarray() * system.row_weights[:, None])
+        eig = np.linalg.eigvalsh(0.5 * (K + K.T))
+        scale = float(np.max(np.abs(eig))) or 1.0
+        items.append(Item("min eigenvalue of -diag(w) L (symmetric part) / max |eigenvalue|",
+                          float(eig.min()) / scale, -1e-10, ">="))
+    elif lap.definite:
         off = L.row != L.col
         neg_off = np.where(off, np.maximum(-L.data, 0.0), 0.0) / row_abs[L.row]
         pos_diag = np.where(~off, np.maximum(L.data, 0.0), 0.0) / row_abs[L.row]
@@ -647,7 +656,9 @@ def _accuracy(lap: Laplacian, cloud: S.Cloud, h: float, rho0: float, fld: S.Fiel
               H: np.ndarray) -> tuple[float, float]:
     """(linear error, second-order error) at the interior particles:
 
-    - linear field p = g.x + c: RMS(L p) / (|g| / (rho h)) (the exact value is 0);
+    - linear field p = g.x + c: RMS(L p) / (|g| / (rho h)) (the exact value is 0); for a
+      Laplacian whose null space does not hold the constants (``neumann = False``) the
+      field centred at each particle, p = g.(x - x_i), as for the second-order part;
     - the second-order part: for each particle i the quadratic centred at i,
       p = 1/2 (x - x_i)^T H (x - x_i), RMS((L p)_i - tr H / rho) / (|H|_F / rho).
       (A quadratic field's error is the sum of the two: its gradient part is the linear
@@ -659,9 +670,12 @@ def _accuracy(lap: Laplacian, cloud: S.Cloud, h: float, rho0: float, fld: S.Fiel
     L = system.L.tocoo()
     inner = cloud.interior(_rings(lap) * _reference_kernel().radius(h))
     g = np.asarray(fld.g)
-    e_lin = np.sqrt(np.mean((system.L @ fld.value(cloud.x))[inner] ** 2)) / (
-        np.linalg.norm(g) / (rho0 * h))
     d = cloud.x[L.col] - cloud.x[L.row]
+    if getattr(lap, "neumann", True):
+        Lp = system.L @ fld.value(cloud.x)
+    else:  # constants not in the null space: the linear field centred at each particle
+        Lp = np.bincount(L.row, weights=L.data * (d @ g), minlength=cloud.n)
+    e_lin = np.sqrt(np.mean(Lp[inner] ** 2)) / (np.linalg.norm(g) / (rho0 * h))
     q = 0.5 * np.einsum("ia,ab,ib->i", d, H, d)
     Lq = np.bincount(L.row, weights=L.data * q, minlength=cloud.n)
     e_quad = np.sqrt(np.mean((Lq[inner] - np.trace(H) / rho0) ** 2)) / (
@@ -826,6 +840,7 @@ def _laplacian_jittered_convergence(lap: Laplacian, case=None) -> list[Item]:
 LAPLACIAN_CHECKS: tuple[Check, ...] = (
     Check("laplacian_constant_exact", "laplacians", _laplacian_constant_exact,
           _structure_cases, examples=(_default_structure_case(),), budget=0.5,
+          applies=lambda cls: bool(getattr(cls, "neumann", True)),
           doc=_laplacian_constant_exact.__doc__),
     Check("laplacian_matrix_structure", "laplacians", _laplacian_structure, _structure_cases,
           examples=(_default_structure_case(),), budget=0.5, doc=_laplacian_structure.__doc__),
