@@ -138,6 +138,147 @@ def compare(repeats: int, warmup: int = 5) -> dict:
     return res
 
 
+# --------------------------------------------------------------------------- fast flows
+#: the two runs of issue 15 as a user runs them (sphlab run CONFIG --set ...)
+FAST_FLOWS = {
+    "spin_down": ("configs/vortex_spindown.yaml", ["particles.n=14273"]),
+    "taylor_green": ("configs/reference/taylor_green.yaml",
+                     ["particles.n=14400", "time.dt=8.68e-4"]),
+}
+#: the published anchor: PySPH on the same Taylor-Green case (ms per step; issue 15)
+PYSPH_MS = {"ISPH serial": 144.0, "ISPH OpenMP": (120.0, 131.0),
+            "SISPH serial": 107.0, "SISPH OpenMP": (60.0, 62.0)}
+FAST_PHASES = (*PHASES, "loop")
+
+
+def fast_flows(threads: list[int], skins: list[float], steps: int, block: int,
+               warmup: int) -> dict:
+    """Both runs of issue 15 through ``Simulation.run`` (the loop a user runs: checks,
+    records) for every thread count and skin, in blocks of ``block`` steps taken in turn
+    (machine noise hits every variant alike). Per step: wall and CPU time, the phases the
+    step times (neighbours, operators, setup, solve, rest: the remainder of the step,
+    e.g. shifting, predictor, corrector) and ``loop``, the run loop between two steps
+    (checks, records, snapshots)."""
+    from sphlab.config import load, parse_set
+    from sphlab.simulation import Simulation
+
+    sims, rows, marks_by = {}, {}, {}
+    for run, (path, sets) in FAST_FLOWS.items():
+        for t in threads:
+            for skin in skins:
+                cfg = load(HERE.parent / path, parse_set([*sets, f"numerics.threads={t}"]))
+                sim = Simulation(cfg)
+                st = sim.stepper
+                if skin != st.num.neighbour_skin:
+                    st.num.neighbour_skin = skin
+                    st.plist.skin = skin * st.h
+                    st.plist.x_build = None  # search again with this skin
+                key = f"{run}/threads={t}/skin={skin:g}"
+                sims[key] = sim
+                rows[key] = []
+                orig = st.step
+                marks = marks_by[key] = {"exit": None}
+
+                def step(state, orig=orig, rows=rows[key], marks=marks, st=st):
+                    w0, c0 = time.perf_counter(), time.process_time()
+                    loop = (None if marks["exit"] is None else
+                            (w0 - marks["exit"][0], c0 - marks["exit"][1]))
+                    nb = st.plist.n_builds
+                    rep = orig(state)
+                    w1, c1 = time.perf_counter(), time.process_time()
+                    marks["exit"] = (w1, c1)
+                    rows.append({"wall": w1 - w0, "cpu": c1 - c0, **_phases(rep),
+                                 "loop": loop, "searched": st.plist.n_builds > nb,
+                                 "its": rep.solver_iterations})
+                    return rep
+
+                st.step = step
+    load0 = os.getloadavg()
+    done = 0
+    while done < warmup + steps:
+        k = min(block, warmup + steps - done) if done >= warmup else warmup
+        for key, sim in sims.items():
+            marks_by[key]["exit"] = None  # the gap between blocks is not the loop's
+            sim.cfg.time.t_end = float(sim.state.t) + k * float(sim.stepper.dt)
+            sim.run(progress=False)
+            assert sim.status.status == "ok", sim.status
+        done += k
+    res = {"load_before": load0, "load_after": os.getloadavg(), "variants": {}}
+    for key, r in rows.items():
+        r = [x for x in r[warmup:]]
+        loop = [x["loop"] for x in r if x["loop"] is not None]
+        res["variants"][key] = {
+            "steps": len(r), "searches": int(sum(x["searched"] for x in r)),
+            "median_wall": float(np.median([x["wall"] for x in r])),
+            "mean_wall": float(np.mean([x["wall"] for x in r])),
+            "median_cpu": float(np.median([x["cpu"] for x in r])),
+            "mean_cpu": float(np.mean([x["cpu"] for x in r])),
+            "phases_median": {p: float(np.median([x[p] for x in r])) for p in PHASES}
+            | {"loop": float(np.median([w for w, _ in loop]))},
+            "phases_mean": {p: float(np.mean([x[p] for x in r])) for p in PHASES}
+            | {"loop": float(np.mean([w for w, _ in loop]))},
+            "loop_cpu_median": float(np.median([c for _, c in loop])),
+            "iterations": float(np.mean([x["its"] for x in r])),
+            "threads": int(sims[key].stepper.threads),
+            "search": sims[key].stepper.plist.search,
+            "backend": sims[key].stepper.plist.backend,
+            "n": int(sims[key].setup.n),
+        }
+    return res
+
+
+def report_fast_flows(ff: dict) -> None:
+    import xarray as xr
+
+    from sphlab.output import write_atomic
+
+    names = list(ff["variants"])
+    print(f"\nIssue 15's runs through Simulation.run ({ff['variants'][names[0]]['steps']} "
+          f"steps each after warm-up, blocks in turn); ms; load average "
+          f"{ff['load_before'][0]:.2f} before, {ff['load_after'][0]:.2f} after")
+    print(f"{'run':34s} {'median':>7s} {'mean':>7s} {'cpu':>7s} {'cpu mean':>8s} "
+          + " ".join(f"{p:>10s}" for p in FAST_PHASES) + "  searches  its")
+    for k in names:
+        r = ff["variants"][k]
+        print(f"{k:34s} {r['median_wall'] * 1e3:7.1f} {r['mean_wall'] * 1e3:7.1f} "
+              f"{r['median_cpu'] * 1e3:7.1f} {r['mean_cpu'] * 1e3:8.1f} "
+              + " ".join(f"{r['phases_median'][p] * 1e3:4.1f}/{r['phases_mean'][p] * 1e3:5.1f}"
+                         for p in FAST_PHASES)
+              + f"  {r['searches']:>3d}/{r['steps']}  {r['iterations']:.1f}")
+    print("(phases: median/mean wall ms; rest = the step less neighbours, operators, setup "
+          "and solve (shifting, predictor, corrector); loop = the run loop between steps)")
+    print("PySPH, the same Taylor-Green (published anchor, ms/step): ISPH 144 serial / "
+          "120-131 OpenMP; SISPH 107 serial / 60-62 OpenMP")
+    ds = xr.Dataset(attrs={
+        "title": "sphlab step cost of issue 15's fast flows (benchmarks/step_cost.py "
+                 "--part fast_flows)",
+        "machine": f"{os.cpu_count()} CPUs", "load_average_before": ff["load_before"][0],
+        "load_average_after": ff["load_after"][0],
+        "note": "wall times on a shared machine: medians, and CPU time",
+        "pysph_isph_serial_ms": PYSPH_MS["ISPH serial"],
+        "pysph_isph_openmp_ms": list(PYSPH_MS["ISPH OpenMP"]),
+        "pysph_sisph_serial_ms": PYSPH_MS["SISPH serial"],
+        "pysph_sisph_openmp_ms": list(PYSPH_MS["SISPH OpenMP"]),
+        "runs": json.dumps({k: " ".join([p, *("--set " + x for x in s)])
+                            for k, (p, s) in FAST_FLOWS.items()})})
+    ds = ds.assign_coords(variant=names, phase=list(FAST_PHASES))
+    V = ff["variants"]
+    for key in ("median_wall", "mean_wall", "median_cpu", "mean_cpu", "loop_cpu_median"):
+        ds[key] = ("variant", [V[k][key] for k in names], {"units": "s"})
+    ds["phase_median"] = (("variant", "phase"), [[V[k]["phases_median"][p]
+                                                   for p in FAST_PHASES] for k in names],
+                          {"units": "s", "long_name": "median wall time per phase"})
+    ds["phase_mean"] = (("variant", "phase"), [[V[k]["phases_mean"][p]
+                                                 for p in FAST_PHASES] for k in names],
+                        {"units": "s", "long_name": "mean wall time per phase"})
+    for key in ("threads", "searches", "steps", "n"):
+        ds[key] = ("variant", [V[k][key] for k in names], {"units": "1"})
+    ds["iterations"] = ("variant", [V[k]["iterations"] for k in names], {"units": "1"})
+    ds["search"] = ("variant", [V[k]["search"] for k in names])
+    ds["pair_backend"] = ("variant", [V[k]["backend"] for k in names])
+    print(f"wrote {write_atomic(ds, RESULTS / 'step_cost_fast_flows.nc')}")
+
+
 # --------------------------------------------------------------------------- scaling
 def child(n: int, steps: int, warmup: int, solver: str, jacobi: bool) -> dict:
     """One particle count in this (fresh) process; returns a JSON-able dict."""
@@ -318,7 +459,14 @@ def main() -> None:
     warnings.filterwarnings("ignore")
     sys.path.insert(0, str(HERE))
     ap = argparse.ArgumentParser()
-    ap.add_argument("--part", choices=("all", "compare", "scaling"), default="all")
+    ap.add_argument("--part", choices=("all", "compare", "scaling", "fast_flows"),
+                    default="all")
+    ap.add_argument("--threads", default="1,2",
+                    help="fast_flows: thread counts (numerics.threads), comma-separated")
+    ap.add_argument("--skins", default="0.3",
+                    help="fast_flows: Verlet skins in units of h, comma-separated")
+    ap.add_argument("--block", type=int, default=5,
+                    help="fast_flows: steps of one variant before the next one's")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--sizes", default="4000,16000,64000,256000,1000000")
@@ -331,6 +479,12 @@ def main() -> None:
     a = ap.parse_args()
     if a.child:
         print(json.dumps(child(a.child, a.steps, a.warmup, a.solver, a.jacobi)))
+        return
+    if a.part == "fast_flows":
+        report_fast_flows(fast_flows([int(t) for t in a.threads.split(",")],
+                                     [float(k) for k in a.skins.split(",")],
+                                     a.repeats if a.repeats != 30 else 40, a.block,
+                                     a.warmup if a.warmup != 3 else 5))
         return
     sizes = [int(s) for s in a.sizes.split(",")]
     repeats = a.repeats

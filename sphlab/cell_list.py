@@ -251,7 +251,8 @@ if numba is not None:
         # the pairs of each particle, for per-particle sums (sphlab.pairloops *_g):
         # [ff0[i], ff0[i+1]) fluid-fluid pairs with a = i, [fi0[i], fi0[i+1]) image
         # pairs with a = i, bk[bptr[i]:bptr[i+1]] fluid-fluid pairs with b = i (in
-        # pair order)
+        # pair order: the "transposed" order; tpos the inverse, aT and slot_bT a and
+        # slot_b in that order)
         fi0 = np.empty(n + 1, np.int64)
         fi0[0] = n_ff
         cnt = np.zeros(n, np.int64)
@@ -263,13 +264,21 @@ if numba is not None:
             fi0[i + 1] = fi0[i] + cnt[i]
             bptr[i + 1] = bptr[i] + lower[i]
         bk = np.empty(n_ff, np.int64)
+        tpos = np.empty(n_ff, np.int64)
         for i in prange(n):
             fill[i] = bptr[i]
         for k in range(n_ff):
-            bk[fill[b[k]]] = k
+            e = fill[b[k]]
+            bk[e] = k
+            tpos[k] = e
             fill[b[k]] += 1
+        aT = np.empty(n_ff, np.int64)
+        slot_bT = np.empty(n_ff, np.int64)
+        for e in prange(n_ff):
+            aT[e] = a[bk[e]]
+            slot_bT[e] = slot_b[bk[e]]
         return (indptr.astype(np.int32), indices, slot_a, slot_b, slot_diag,
-                (ff0, fi0, bptr, bk))
+                (ff0, fi0, bptr, bk, tpos, aT, slot_bT))
 
 
 def search(x: np.ndarray, n: int, r: float) -> tuple[np.ndarray, np.ndarray, int]:
@@ -297,7 +306,7 @@ def search(x: np.ndarray, n: int, r: float) -> tuple[np.ndarray, np.ndarray, int
 def pattern(a: np.ndarray, b: np.ndarray, src_b: np.ndarray, n_ff: int, n: int):
     """(indptr int32, indices int32, slot_a, slot_b, slot_diag, gather index) of the
     pair list's CSR pattern (see :meth:`sphlab.neighbours.PairList._build_pattern`);
-    the gather index (ff0, fi0, bptr, bk) lists each particle's pairs (a-end ranges
-    and b-end pair numbers) for per-particle sums. ``a`` must be sorted (the cell
-    list's order)."""
+    the gather index (ff0, fi0, bptr, bk, tpos, aT, slot_bT) lists each particle's
+    pairs (a-end ranges, b-end pairs in transposed order) for per-particle sums.
+    ``a`` must be sorted (the cell list's order)."""
     return _pattern(a, b, src_b, int(n_ff), int(n))

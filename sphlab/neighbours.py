@@ -321,6 +321,10 @@ class PairList:
     block_pairs: int = 2**15
     #: scratch buffers for :meth:`blockwise` (operators use slots 0, 1, 2)
     n_scratch: int = 3
+    #: the compiled loops sum per particle in parallel (``gather``) from this many
+    #: threads on; below, pair by pair (serially, faster on one thread: no transposed
+    #: copies); both give the same sums to the bit
+    parallel_threads: int = 2
 
     def __init__(self, bounds: tuple[float, float, float, float], sides: dict[str, Side],
                  kernel: Kernel, h: float, skin: float = 0.0,
@@ -365,6 +369,7 @@ class PairList:
         #: each particle's pairs (cell-list search): the compiled loops then sum per
         #: particle, in parallel (sphlab.pairloops, *_g), None: they scatter pair by pair
         self.gather_index: tuple | None = None
+        self._parallel = False  # see gather
 
     #: attributes of one search, and of one update (released before the next search)
     _PER_BUILD = ("a", "b", "src_b", "_S_a", "_S_b", "indptr", "indices", "slot_a", "slot_b",
@@ -538,10 +543,15 @@ class PairList:
         blocks = self.blocks()
         if self.backend == "numba" and self._kernel_code >= 0:  # one compiled pass
             values = self._geometry_buffers()
-            geometry = (pairloops.geometry if self.gather_index is None
-                        else pairloops.geometry_p)  # pairs in parallel: the same
-            geometry(xs, ys, self.a, self.b, self.r_c**2, self.h, self._kernel_code,
-                     self._kernel_sigma, *values)
+            self._parallel = (self.gather_index is not None
+                              and pairloops.threads() >= self.parallel_threads)
+            if not self._parallel:
+                pairloops.geometry(xs, ys, self.a, self.b, self.r_c**2, self.h,
+                                   self._kernel_code, self._kernel_sigma, *values)
+            else:  # pairs in parallel (the same), with the transposed copies
+                pairloops.geometry_p(xs, ys, self.a, self.b, self.r_c**2, self.h,
+                                     self._kernel_code, self._kernel_sigma, *values,
+                                     self.gather_index[4], *self._transposed_buffers())
         elif len(blocks) == 1:
             values = self._geometry(xs, ys, blocks[0])
         else:  # into the buffers of this search, block by block
@@ -551,9 +561,33 @@ class PairList:
                     buf[s] = v
         for k, v in zip(self._GEOMETRY, values, strict=True):
             setattr(self, k, v)
+        if not (self.backend == "numba" and self._kernel_code >= 0):
+            self._parallel = (self.gather_index is not None
+                              and pairloops.threads() >= self.parallel_threads)
+        if self._parallel and not (self.backend == "numba" and self._kernel_code >= 0):
+            bk = self.gather_index[3]
+            for buf, k in zip(self._transposed_buffers(), self._TRANSPOSED, strict=True):
+                np.take(getattr(self, k), bk, out=buf)
         return rebuilt
 
     _GEOMETRY = ("dx", "dy", "r2", "inside", "r", "W", "F", "gx", "gy")
+    #: per-pair values the per-particle sums read at the b end of the fluid-fluid
+    #: pairs, copied into the transposed order (``gather_index``) at every update
+    _TRANSPOSED = ("gx", "gy", "F", "r2", "W")
+
+    def _transposed_buffers(self) -> tuple[np.ndarray, ...]:
+        return tuple(self.buffer(("T", k))[:self.n_ff] for k in self._TRANSPOSED)
+
+    @property
+    def gather(self) -> tuple | None:
+        """(ff0, fi0, bptr, aT, gxT, gyT, FT, r2T, WT): what the per-particle sums of
+        sphlab.pairloops (``*_g``) read, when the compiled loops run on more than one
+        thread (decided at the last update) on the cell list's pairs; None otherwise
+        (the serial loops: the same sums, in the same order, to the bit)."""
+        gi = self.gather_index
+        if gi is None or not self._parallel:
+            return None
+        return (gi[0], gi[1], gi[2], gi[5], *self._transposed_buffers())
 
     def _geometry_buffers(self) -> tuple[np.ndarray, ...]:
         """The arrays of ``_GEOMETRY``, kept until the next search."""

@@ -115,9 +115,9 @@ def divergence_pairs(plist: PairList, v_xy: tuple[np.ndarray, np.ndarray],
     """
     vx, vy, gx, gy = *v_xy, plist.gx, plist.gy
     if plist.backend == "numba":
-        gi = plist.gather_index
-        if gi is not None:  # per particle, in parallel (the same to the bit)
-            return _nb.divergence_g(gi, plist.a, plist.b, plist.src_b, gx, gy, vx, vy,
+        gather = plist.gather
+        if gather is not None:  # per particle, in parallel (the same to the bit)
+            return _nb.divergence_g(gather, plist.b, plist.src_b, gx, gy, vx, vy,
                                     np.asarray(w, dtype=float), uniform, plist.n_fluid)
         return _nb.divergence(plist.a, plist.b, plist.src_b, plist.n_ff, gx, gy, vx, vy,
                               np.asarray(w, dtype=float), uniform, plist.n_fluid)
@@ -165,8 +165,9 @@ def gradient_of_points(plist: PairList, q_all: np.ndarray, V: np.ndarray,
 def _gradient_nb(plist: PairList, q_end: np.ndarray, q: np.ndarray, V: np.ndarray,
                  uniform: bool, pair_weight: np.ndarray | None) -> np.ndarray:
     weighted = pair_weight is not None
-    if plist.gather_index is not None:
-        return _nb.gradient_g(plist.gather_index, plist.a, plist.b, q_end, plist.src_b,
+    gather = plist.gather
+    if gather is not None:
+        return _nb.gradient_g(gather, plist.gather_index[3], q_end, plist.src_b,
                               plist.gx, plist.gy, np.asarray(q, dtype=float),
                               np.asarray(V, dtype=float),
                               pair_weight if weighted else np.empty(0), weighted, uniform,
@@ -207,9 +208,10 @@ def gradient_symmetric_pairs(plist: PairList, p: np.ndarray, m: np.ndarray,
         n = plist.n_fluid
         p_end = plist.b
         p_rho2_b = np.concatenate([p_rho2, p_images / rho[plist.images.src[n:]] ** 2])
-    if plist.backend == "numba" and plist.gather_index is not None:
-        return _nb.gradient_symmetric_g(plist.gather_index, a, plist.b, src_b, p_end,
-                                        plist.gx, plist.gy, p_rho2, p_rho2_b,
+    gather = plist.gather if plist.backend == "numba" else None
+    if gather is not None:
+        return _nb.gradient_symmetric_g(gather, src_b, p_end, plist.gx, plist.gy,
+                                        p_rho2, p_rho2_b,
                                         np.asarray(m, dtype=float), plist.n_fluid)
     if plist.backend == "numba":
         return _nb.gradient_symmetric(a, plist.b, src_b, p_end, plist.n_ff, plist.gx,
@@ -234,8 +236,9 @@ def morris_viscosity_pairs(plist: PairList, v_xy: tuple[np.ndarray, np.ndarray],
     r2, F = plist.r2, plist.F
     if plist.backend == "numba":
         k0 = 2.0 * mu[0] * m[0] / rho[0] ** 2 if uniform else 0.0
-        if plist.gather_index is not None:
-            return _nb.morris_g(plist.gather_index, plist.a, plist.b, plist.src_b, F, r2,
+        gather = plist.gather
+        if gather is not None:
+            return _nb.morris_g(gather, plist.b, plist.src_b, F, r2,
                                 eta2, v_xy[0], v_xy[1],
                                 *(np.asarray(q, dtype=float) for q in (m, rho, mu)),
                                 uniform, k0, plist.n_fluid)
@@ -267,8 +270,9 @@ def summation_density_pairs(plist: PairList, m: np.ndarray, W0: float,
                             uniform: bool = False) -> np.ndarray:
     """rho_i = m_i W(0) + sum_j m_j W_ij (mass/length^2), images included."""
     W = plist.W
-    if plist.backend == "numba" and plist.gather_index is not None:
-        return m * W0 + _nb.density_g(plist.gather_index, plist.a, plist.src_b, W,
+    gather = plist.gather if plist.backend == "numba" else None
+    if gather is not None:
+        return m * W0 + _nb.density_g(gather, plist.src_b, W,
                                       np.asarray(m, dtype=float), uniform, plist.n_fluid)
     if plist.backend == "numba":
         return m * W0 + _nb.density(plist.a, plist.b, plist.src_b, plist.n_ff, W,
@@ -312,9 +316,11 @@ def assemble_ppe(plist: PairList, laplacian, m: np.ndarray, rho: np.ndarray,
 
     c_f = coefficients(0, reverse=False)
     c_r = c_f[:n_ff] if symmetric_pairs else coefficients(2, reverse=True)
-    if plist.backend == "numba" and plist.gather_index is not None:
-        data = _nb.ppe_data_g(plist.gather_index, a, plist.slot_a, plist.slot_b,
-                              plist.slot_diag, plist.indptr, c_f, c_r, w, nnz)
+    gather = plist.gather if plist.backend == "numba" else None
+    if gather is not None:
+        gi = plist.gather_index
+        data = _nb.ppe_data_g(gather, gi[3], gi[6], plist.slot_a, plist.slot_diag,
+                              plist.indptr, c_f, c_r, w, nnz)
         return plist.matrix(data), w
     if plist.backend == "numba":
         data = _nb.ppe_data(a, b, n_ff, plist.slot_a, plist.slot_b, plist.slot_diag,

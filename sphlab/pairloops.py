@@ -79,6 +79,11 @@ def resolve_threads(threads: int | None = None) -> int:
     return top if threads == 0 else min(int(threads), top)
 
 
+def threads() -> int:
+    """The compiled loops' thread count now (1 without numba)."""
+    return 1 if numba is None else int(numba.get_num_threads())
+
+
 def set_threads(n: int) -> None:
     """Let the compiled loops of this thread use n threads (numba.set_num_threads)."""
     if numba is not None and numba.get_num_threads() != n:
@@ -317,14 +322,18 @@ if numba is not None:
     # i first its b-end terms (pairs with a < i, in pair order), then its a-end
     # fluid-fluid terms, then its image terms; these add the same terms, computed by the
     # same operations, in that order, so they give the loops above to the bit on any
-    # number of threads (tests/test_cell_list.py). ``gi`` = (ff0, fi0, bptr, bk), the
-    # pair list's ``gather_index``.
+    # number of threads (tests/test_cell_list.py). ``gi`` = (ff0, fi0, bptr, aT, gxT,
+    # gyT, FT, r2T, WT), the pair list's ``gather``: a-end ranges, and the b-end terms
+    # read contiguously from copies of the pair values in the transposed order (at the
+    # b end of a fluid-fluid pair, b = src_b = i).
     _pjit = njit(cache=True, nogil=True, parallel=True)
 
     @_pjit
     def geometry_p(xs, ys, a, b, r_c2, h, code, sigma, dx, dy, r2, inside, r, W, F, gx,
-                   gy):
-        """:func:`geometry`, pairs in parallel (each pair on its own: any split)."""
+                   gy, tpos, gxT, gyT, FT, r2T, WT):
+        """:func:`geometry`, pairs in parallel (each pair on its own: any split), with
+        the transposed copies of the fluid-fluid pairs' gx, gy, F, r2, W."""
+        n_ff = tpos.shape[0]
         for k in prange(a.shape[0]):
             i = a[k]
             j = b[k]
@@ -344,58 +353,69 @@ if numba is not None:
             f = (dw / rr if rr > 0.0 else 0.0) * one
             W[k] = w
             F[k] = f
-            gx[k] = ddx * f
-            gy[k] = ddy * f
+            ex = ddx * f
+            ey = ddy * f
+            gx[k] = ex
+            gy[k] = ey
+            if k < n_ff:
+                t = tpos[k]
+                gxT[t] = ex
+                gyT[t] = ey
+                FT[t] = f
+                r2T[t] = rr2
+                WT[t] = w
 
     @_pjit
-    def divergence_g(gi, a, b, src_b, gx, gy, vx, vy, w, uniform, n):
-        ff0, fi0, bptr, bk = gi
+    def divergence_g(gi, b, src_b, gx, gy, vx, vy, w, uniform, n):
+        ff0, fi0, bptr, aT, gxT, gyT = gi[0], gi[1], gi[2], gi[3], gi[4], gi[5]
         out = np.zeros(n)
         for i in prange(n):
             s = 0.0
+            xi = vx[i]
+            yi = vy[i]
             for e in range(bptr[i], bptr[i + 1]):
-                k = bk[e]
-                j = a[k]
-                d = (vx[i] - vx[j]) * gx[k] + (vy[i] - vy[j]) * gy[k]
+                j = aT[e]
+                d = (xi - vx[j]) * gxT[e] + (yi - vy[j]) * gyT[e]
                 s += d if uniform else w[j] * d
-            for rng in range(2):
-                k0 = ff0[i] if rng == 0 else fi0[i]
-                k1 = ff0[i + 1] if rng == 0 else fi0[i + 1]
-                for k in range(k0, k1):
-                    j = b[k]
-                    d = (vx[j] - vx[i]) * gx[k] + (vy[j] - vy[i]) * gy[k]
-                    s += d if uniform else w[src_b[k]] * d
+            for k in range(ff0[i], ff0[i + 1]):
+                j = b[k]
+                d = (vx[j] - xi) * gx[k] + (vy[j] - yi) * gy[k]
+                s += d if uniform else w[src_b[k]] * d
+            for k in range(fi0[i], fi0[i + 1]):
+                j = b[k]
+                d = (vx[j] - xi) * gx[k] + (vy[j] - yi) * gy[k]
+                s += d if uniform else w[src_b[k]] * d
             out[i] = s
         if uniform:
             out *= w[0]
         return out
 
     @_pjit
-    def gradient_g(gi, a, b, q_end, src_b, gx, gy, q, V, pair_weight, weighted, uniform,
+    def gradient_g(gi, bk, q_end, src_b, gx, gy, q, V, pair_weight, weighted, uniform,
                    n):
-        ff0, fi0, bptr, bk = gi
+        ff0, fi0, bptr, aT, gxT, gyT = gi[0], gi[1], gi[2], gi[3], gi[4], gi[5]
         out = np.zeros((n, 2))
         for i in prange(n):
             sx = 0.0
             sy = 0.0
+            qi = q[i]
             for e in range(bptr[i], bptr[i + 1]):
-                k = bk[e]
-                j = a[k]
-                dq = q[q_end[k]] - q[j]
+                j = aT[e]
+                dq = qi - q[j]  # q at the b end: q[q_end[k]] = q[i]
                 if weighted:
-                    dq = dq * pair_weight[k]
+                    dq = dq * pair_weight[bk[e]]
                 if uniform:
-                    sx += dq * gx[k]
-                    sy += dq * gy[k]
+                    sx += dq * gxT[e]
+                    sy += dq * gyT[e]
                 else:
                     va = V[j] * dq
-                    sx += va * gx[k]
-                    sy += va * gy[k]
-            for rng in range(2):
-                k0 = ff0[i] if rng == 0 else fi0[i]
-                k1 = ff0[i + 1] if rng == 0 else fi0[i + 1]
+                    sx += va * gxT[e]
+                    sy += va * gyT[e]
+            for r in range(2):
+                k0 = ff0[i] if r == 0 else fi0[i]
+                k1 = ff0[i + 1] if r == 0 else fi0[i + 1]
                 for k in range(k0, k1):
-                    dq = q[q_end[k]] - q[i]
+                    dq = q[q_end[k]] - qi
                     if weighted:
                         dq = dq * pair_weight[k]
                     if uniform:
@@ -412,24 +432,24 @@ if numba is not None:
         return out
 
     @_pjit
-    def gradient_symmetric_g(gi, a, b, src_b, p_end, gx, gy, p_rho2, p_rho2_b, m, n):
-        ff0, fi0, bptr, bk = gi
+    def gradient_symmetric_g(gi, src_b, p_end, gx, gy, p_rho2, p_rho2_b, m, n):
+        ff0, fi0, bptr, aT, gxT, gyT = gi[0], gi[1], gi[2], gi[3], gi[4], gi[5]
         out = np.zeros((n, 2))
         for i in prange(n):
             sx = 0.0
             sy = 0.0
+            pi = p_rho2[i]
             for e in range(bptr[i], bptr[i + 1]):
-                k = bk[e]
-                j = a[k]
-                c = p_rho2[j] + p_rho2_b[p_end[k]]
+                j = aT[e]
+                c = p_rho2[j] + p_rho2_b[i]  # the b end: p_end[k] = i
                 ca = -m[j] * c
-                sx += ca * gx[k]
-                sy += ca * gy[k]
-            for rng in range(2):
-                k0 = ff0[i] if rng == 0 else fi0[i]
-                k1 = ff0[i + 1] if rng == 0 else fi0[i + 1]
+                sx += ca * gxT[e]
+                sy += ca * gyT[e]
+            for r in range(2):
+                k0 = ff0[i] if r == 0 else fi0[i]
+                k1 = ff0[i + 1] if r == 0 else fi0[i + 1]
                 for k in range(k0, k1):
-                    c = p_rho2[i] + p_rho2_b[p_end[k]]
+                    c = pi + p_rho2_b[p_end[k]]
                     cb = m[src_b[k]] * c
                     sx += cb * gx[k]
                     sy += cb * gy[k]
@@ -438,36 +458,38 @@ if numba is not None:
         return out
 
     @_pjit
-    def morris_g(gi, a, b, src_b, F, r2, eta2, vx, vy, m, rho, mu, uniform, k0, n):
-        ff0, fi0, bptr, bk = gi
+    def morris_g(gi, b, src_b, F, r2, eta2, vx, vy, m, rho, mu, uniform, k0, n):
+        ff0, fi0, bptr, aT = gi[0], gi[1], gi[2], gi[3]
+        FT, r2T = gi[6], gi[7]
         out = np.zeros((n, 2))
         for i in prange(n):
             sx = 0.0
             sy = 0.0
+            xi = vx[i]
+            yi = vy[i]
             for e in range(bptr[i], bptr[i + 1]):
-                k = bk[e]
-                j = a[k]  # the pair (j, i): u = -(v_i - v_j)
-                ux = -(vx[i] - vx[j])
-                uy = -(vy[i] - vy[j])
-                d = r2[k] + eta2
+                j = aT[e]  # the pair (j, i): u = -(v_i - v_j)
+                ux = -(xi - vx[j])
+                uy = -(yi - vy[j])
+                d = r2T[e] + eta2
                 if d == 0.0:
                     d = 1.0
                 if uniform:
-                    f = F[k] * r2[k] / d * k0
+                    f = FT[e] * r2T[e] / d * k0
                     sx -= ux * f
                     sy -= uy * f
                 else:
-                    f = F[k] * r2[k] / d * ((mu[j] + mu[i]) / (rho[j] * rho[i]))
+                    f = FT[e] * r2T[e] / d * ((mu[j] + mu[i]) / (rho[j] * rho[i]))
                     fa = -m[j] * f
                     sx += fa * ux
                     sy += fa * uy
-            for rng in range(2):
-                kk0 = ff0[i] if rng == 0 else fi0[i]
-                kk1 = ff0[i + 1] if rng == 0 else fi0[i + 1]
+            for r in range(2):
+                kk0 = ff0[i] if r == 0 else fi0[i]
+                kk1 = ff0[i + 1] if r == 0 else fi0[i + 1]
                 for k in range(kk0, kk1):
                     j = b[k]
-                    ux = -(vx[j] - vx[i])
-                    uy = -(vy[j] - vy[i])
+                    ux = -(vx[j] - xi)
+                    uy = -(vy[j] - yi)
                     d = r2[k] + eta2
                     if d == 0.0:
                         d = 1.0
@@ -486,46 +508,44 @@ if numba is not None:
         return out
 
     @_pjit
-    def density_g(gi, a, src_b, W, m, uniform, n):
-        ff0, fi0, bptr, bk = gi
+    def density_g(gi, src_b, W, m, uniform, n):
+        ff0, fi0, bptr, aT, WT = gi[0], gi[1], gi[2], gi[3], gi[8]
         out = np.zeros(n)
         for i in prange(n):
             s = 0.0
             for e in range(bptr[i], bptr[i + 1]):
-                k = bk[e]
-                s += W[k] if uniform else m[a[k]] * W[k]
-            for rng in range(2):
-                k0 = ff0[i] if rng == 0 else fi0[i]
-                k1 = ff0[i + 1] if rng == 0 else fi0[i + 1]
-                for k in range(k0, k1):
-                    s += W[k] if uniform else m[src_b[k]] * W[k]
+                s += WT[e] if uniform else m[aT[e]] * WT[e]
+            for k in range(ff0[i], ff0[i + 1]):
+                s += W[k] if uniform else m[src_b[k]] * W[k]
+            for k in range(fi0[i], fi0[i + 1]):
+                s += W[k] if uniform else m[src_b[k]] * W[k]
             out[i] = s
         if uniform:
             out *= m[0]
         return out
 
     @_pjit
-    def fickian_g(gi, a, src_b, W, gx, gy, V, W_dx, R, uniform, n):
-        ff0, fi0, bptr, bk = gi
+    def fickian_g(gi, src_b, W, gx, gy, V, W_dx, R, uniform, n):
+        ff0, fi0, bptr, aT, gxT, gyT = gi[0], gi[1], gi[2], gi[3], gi[4], gi[5]
+        WT = gi[8]
         out = np.zeros((n, 2))
         for i in prange(n):
             sx = 0.0
             sy = 0.0
             for e in range(bptr[i], bptr[i + 1]):
-                k = bk[e]
-                ratio = W[k] / W_dx
+                ratio = WT[e] / W_dx
                 sq = ratio * ratio
                 f = 1.0 + R * (sq * sq)
                 if uniform:
-                    sx -= f * gx[k]
-                    sy -= f * gy[k]
+                    sx -= f * gxT[e]
+                    sy -= f * gyT[e]
                 else:
-                    va = -V[a[k]] * f
-                    sx += va * gx[k]
-                    sy += va * gy[k]
-            for rng in range(2):
-                k0 = ff0[i] if rng == 0 else fi0[i]
-                k1 = ff0[i + 1] if rng == 0 else fi0[i + 1]
+                    va = -V[aT[e]] * f
+                    sx += va * gxT[e]
+                    sy += va * gyT[e]
+            for r in range(2):
+                k0 = ff0[i] if r == 0 else fi0[i]
+                k1 = ff0[i + 1] if r == 0 else fi0[i + 1]
                 for k in range(k0, k1):
                     ratio = W[k] / W_dx
                     sq = ratio * ratio
@@ -544,22 +564,22 @@ if numba is not None:
         return out
 
     @_pjit
-    def ppe_data_g(gi, a, slot_a, slot_b, slot_diag, indptr, c_f, c_r, w, nnz):
+    def ppe_data_g(gi, bk, slot_bT, slot_a, slot_diag, indptr, c_f, c_r, w, nnz):
         """:func:`ppe_data` row by row: row i's slots are written only by i's pairs."""
-        ff0, fi0, bptr, bk = gi
+        ff0, fi0, bptr = gi[0], gi[1], gi[2]
         n = indptr.shape[0] - 1
         data = np.zeros(nnz + 1)
         for i in prange(n):
-            for rng in range(2):
-                k0 = ff0[i] if rng == 0 else fi0[i]
-                k1 = ff0[i + 1] if rng == 0 else fi0[i + 1]
+            wi = w[i]
+            for r in range(2):
+                k0 = ff0[i] if r == 0 else fi0[i]
+                k1 = ff0[i + 1] if r == 0 else fi0[i + 1]
                 for k in range(k0, k1):
                     sl = slot_a[k]
                     if sl < nnz:  # nnz: a particle's own image (dropped)
-                        data[sl] += -w[i] * c_f[k]
+                        data[sl] += -wi * c_f[k]
             for e in range(bptr[i], bptr[i + 1]):
-                k = bk[e]
-                data[slot_b[k]] -= w[i] * c_r[k]
+                data[slot_bT[e]] -= wi * c_r[bk[e]]
             s = 0.0
             for e in range(indptr[i], indptr[i + 1]):
                 s += data[e]

@@ -70,8 +70,9 @@ def fickian_displacement_pairs(plist, v: np.ndarray, dt: float, V: np.ndarray,
         from . import pairloops
 
         V = np.asarray(V, dtype=float)
-        if plist.gather_index is not None:  # per particle, in parallel (the same)
-            grad_C = pairloops.fickian_g(plist.gather_index, plist.a, plist.src_b, W,
+        gather = plist.gather
+        if gather is not None:  # per particle, in parallel (the same to the bit)
+            grad_C = pairloops.fickian_g(gather, plist.src_b, W,
                                          plist.gx, plist.gy, V, W_dx, float(R),
                                          bool(uniform), plist.n_fluid)
         else:

@@ -162,26 +162,36 @@ def _operators(pl, setup):
 
 @pytest.mark.parametrize("sides", ["no_slip", "periodic"])
 @pytest.mark.parametrize("two_phase", [False, True])
-def test_per_particle_sums_equal_the_pair_loops_to_the_bit(sides, two_phase):
+@pytest.mark.parametrize("kernel", ["cubic_spline", "bumped"])
+def test_per_particle_sums_equal_the_pair_loops_to_the_bit(sides, two_phase, kernel):
     """On the cell list's pairs the parallel per-particle sums (pairloops *_g) add the
     terms of the serial pair-by-pair loops in the same order: the same to the bit, on
-    one thread and on two."""
+    one thread and on two (also with a kernel of no compiled form: numpy geometry)."""
+    from sphlab_plugins.kernels import CubicSpline
+
+    class Bumped(CubicSpline):
+        def W(self, r, h):
+            return 2.0 * super().W(r, h)
+
     setup = _setup(900, sides=sides, two_phase=two_phase)
-    _, pc = _pair_lists(setup)
-    assert pc.gather_index is not None
-    gathered = {}
+    h = 1.3 * setup.dx
+    kern = Bumped() if kernel == "bumped" else registry.create("kernels", kernel)
+    pc = PairList(setup.bounds, setup.sides, kern, h, skin=0.3 * h, backend="numba")
+    assert pc.search == "cell_list"
     before = numba.get_num_threads()
+    results = []
     try:
-        for t in sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)}):
+        for t, forced in ((1, False), (1, True), (min(2, numba.config.NUMBA_NUM_THREADS),
+                                                  True)):
             numba.set_num_threads(t)
-            gathered[t] = _operators(pc, setup)
+            pc.parallel_threads = 1 if forced else 2
+            pc.update(setup.x)
+            assert (pc.gather is not None) is forced
+            results.append(_operators(pc, setup))
     finally:
         numba.set_num_threads(before)
-    index, pc.gather_index = pc.gather_index, None  # the serial pair loops
-    pc.update(setup.x)
-    serial = _operators(pc, setup)
-    pc.gather_index = index
-    for res in gathered.values():
+    serial = results[0]
+    for res in results[1:]:
         assert res.keys() == serial.keys()
         for k, v in serial.items():
             assert np.array_equal(res[k], v), k
