@@ -286,6 +286,11 @@ class _Composed(Laplacian):
                                   self._setting("divergence_weight", "volume") == "mass")
 
 
+#: ``exact_projection.pressure_level``: ``solved`` (the level is part of the solution and
+#: pushes through G 1 != 0) | ``free`` (G acts on p - mean_s p)
+PRESSURE_LEVELS = ("solved", "free")
+
+
 class ExactProjection(_Composed):
     """The exact projection with the adjoint gradient: L = D G, G = -D^* = -diag(1/m)
     D^T diag(s), D the stepper's own discrete divergence (difference form, its weights,
@@ -314,6 +319,13 @@ class ExactProjection(_Composed):
     consistent right-hand side is orthogonal to them (y^T D = 0 there), and disorder lifts
     them to small eigenvalues.
 
+    ``pressure_level: free`` removes the level's force: G' p = G (p - mean_s p), the
+    adjoint of D' v = D v - mean_s(D v) (the stepper solves K q = f + beta s with
+    s.q = 0: two solves with K, ``ISPHStepper._solve_level_free``). Constants are then in
+    the null space of the projection, and the uniform part of the divergence (the
+    difference divergence's non-conservation, -2 sum_i V_i v_i . sum_j V_j grad_W_ij)
+    stays after it. Measured: docs/operators.md.
+
     ``stabilisation`` alpha (default 0: exact) blends in the Cleary-Monaghan Laplacian
     L_cm, which sees the odd-even modes that D G barely does (pressure stabilisation in
     the manner of Rhie & Chow / Brezzi & Pitkaeranta): diag(s) L = (1 - alpha) diag(s) D G
@@ -330,11 +342,15 @@ class ExactProjection(_Composed):
     own_gradient = True
     expected_order = 2.0  # lattice refinement (where G 1 = 0); see docs/operators.md
 
-    def __init__(self, stabilisation: float = 0.0) -> None:
+    def __init__(self, stabilisation: float = 0.0, pressure_level: str = "solved") -> None:
         super().__init__()
         if not 0.0 <= stabilisation <= 1.0:
             raise ValueError(f"stabilisation must be in [0, 1], got {stabilisation}")
+        if pressure_level not in PRESSURE_LEVELS:
+            raise ValueError(f"pressure_level {pressure_level!r}; accepted: "
+                             f"{', '.join(PRESSURE_LEVELS)}")
         self.stabilisation = float(stabilisation)
+        self.pressure_level = pressure_level
 
     def bind_numerics(self, numerics) -> None:
         pg = getattr(numerics, "pressure_gradient", "harmonic")

@@ -536,7 +536,36 @@ class ISPHStepper:
         :meth:`_solve_walls`."""
         if not getattr(self.laplacian, "symmetric", True) and self.walls is None:
             return self._solve_walls(K, f, state, rep)
+        if getattr(self.laplacian, "pressure_level", "solved") == "free":
+            return self._solve_level_free(K, f, state, rep)
         return self._solve_neumann(K, f, state, rep, diag)
+
+    def _solve_level_free(self, K, f, state: State, rep: StepReport) -> np.ndarray:
+        """Step 5 for an exact projection whose gradient must not see the pressure's level
+        (``pressure_level: free``): with s the row weights, the pressure q with s.q = 0
+        and K q = f + beta s (the projection onto the velocities whose divergence is
+        uniform; the uniform part, the difference divergence's non-conservation, stays),
+        from two solves with the non-singular K: q = K^-1 f - (s.K^-1 f / s.K^-1 s) K^-1 s
+        (the second warm-started from the last step's)."""
+        s = np.asarray(self.laplacian.row_weights(self.m, self.rho), dtype=float)
+        x0 = self.initial_guess(K, f, state.p)
+        a, info = self.solver.solve(K, f, x0=x0)
+        y_prev = getattr(self, "_y_level", None)
+        b, info_b = self.solver.solve(K, s, x0=y_prev if y_prev is not None
+                                      and len(y_prev) == len(s) else None)
+        self._y_level = b
+        q = a - (s @ a) / (s @ b) * b
+        r = K @ q - f
+        r -= (s @ r) / (s @ s) * s
+        if self.num.warm_start > 1:
+            self._p_hist = [q, *getattr(self, "_p_hist", [])][:self.num.warm_start]
+        rep.setup_seconds = info.setup_seconds + info_b.setup_seconds
+        rep.solver_seconds = info.solve_seconds + info_b.solve_seconds
+        rep.solver_iterations = info.iterations + info_b.iterations
+        rep.solver_residual = float(np.linalg.norm(r) / (np.linalg.norm(f) or 1.0))
+        rep.solver_converged = bool(info.converged and info_b.converged)
+        rep.solver_info = info.info if info.info else info_b.info
+        return q
 
     def _solve_neumann(self, K, f, state: State, rep: StepReport,
                        diag: np.ndarray | None = None) -> np.ndarray:

@@ -454,3 +454,49 @@ def test_exact_projection_stabilisation_blends_in_the_taylor_laplacian():
     assert np.allclose(WL[0.25], WL[0.25].T, rtol=0, atol=1e-12 * np.abs(WL[0.25]).max())
     with pytest.raises(ValueError, match="stabilisation"):
         registry.create("laplacians", "exact_projection", stabilisation=1.5)
+
+
+@pytest.mark.parametrize("path", ["reference", "fused"])
+def test_exact_projection_free_level_leaves_only_a_uniform_divergence(path):
+    """pressure_level = free: the pressure has s.p = 0 and the divergence after the
+    projection is uniform (its deviation from the s-weighted mean at the solver's
+    tolerance), with walls, periodic sides and two fluids."""
+    setup = _channel(ratio=2.0)
+    st_ = _stepper(setup, "exact_projection", pair_path=path)
+    st_.laplacian = registry.create("laplacians", "exact_projection", pressure_level="free")
+    st_.laplacian.bind_numerics(st_.num)
+    st_.solver.rtol = 1e-12
+    s = _state(setup)
+    w = st_.V
+    for _ in range(2):
+        rep = st_.step(s)
+        assert rep.solver_converged and abs(np.sum(w * s.p)) <= 1e-12 * np.sum(w * abs(s.p))
+    # the step's divergence of its new velocity on its own pairs (no shifting, and no
+    # particle crossed a wall: v is the projected velocity)
+    assert rep.n_reflected == 0
+    div = st_.divergence(st_.last_pairs, s.v)
+    assert np.sqrt(np.mean(div**2)) == pytest.approx(rep.divergence_after, rel=1e-9)
+    dev = div - np.sum(w * div) / np.sum(w)
+    assert np.sqrt(np.mean(dev**2)) <= 1e-9 * rep.divergence_before
+
+
+def test_exact_projection_solved_level_removes_the_taylor_green_vortex_free_keeps_it():
+    """On the Taylor-Green lattice moved by dt v, G 1 is parallel to v (cos 0.97): the
+    projection with the pressure's level solved for removes the vortex in one step
+    (max speed 0.998 -> 7e-4, benchmarks/exact_projection_modes.py); with the level free
+    the vortex stays (0.997) and the uniform part of the divergence is left (3 %)."""
+    from sphlab.config import load
+    from sphlab.simulation import Simulation
+
+    speed, ratio = {}, {}
+    for level in ("solved", "free"):
+        cfg = load(CONFIGS / "reference" / "taylor_green.yaml",
+                   {"particles.n": 400, "laplacian.name": "exact_projection",
+                    "laplacian.pressure_level": level, "solver.name": "direct",
+                    "numerics.viscosity_eta": 0.0, "shifting.method": "none"})
+        sim = Simulation(cfg)
+        rep = sim.stepper.step(sim.state)
+        speed[level] = float(np.abs(sim.state.v).max())
+        ratio[level] = rep.divergence_after / rep.divergence_before
+    assert speed["solved"] < 0.05 and ratio["solved"] < 1e-6
+    assert speed["free"] > 0.95 and 1e-3 < ratio["free"] < 0.2
