@@ -17,8 +17,14 @@ is part of the solution and exerts the force p_0 G 1. This script measures that:
    measure of benchmarks/divergence_floor.py), RMS |G p|, RMS |p_mean G 1|, and the
    smallest eigenpairs of K (their share of p and their hf content).
 
+3. ``stabilisation``: the quick spin-down's first 20 steps (direct solver, rtol 1e-12)
+   with ``laplacian.stabilisation`` alpha = 0, 1e-6 ... 1e-2 (the Cleary-Monaghan
+   blend): divergence after / before at steps 1, 6, 11, 16 and the pressure's
+   high-frequency content after step 20, against cleary_monaghan's.
+
     python benchmarks/exact_projection_modes.py taylor_green
     python benchmarks/exact_projection_modes.py spindown out/op17b/sd_exact.nc
+    python benchmarks/exact_projection_modes.py stabilisation
 """
 
 from __future__ import annotations
@@ -114,13 +120,36 @@ def spindown(path: Path) -> None:
               f"{abs(u @ p) / np.linalg.norm(p):.3f}")
 
 
+def stabilisation() -> None:
+    from sphlab import registry
+    from sphlab.stepper import ISPHStepper, State
+
+    cfg = load(CONFIGS / "vortex_spindown.yaml", {"solver.name": "direct"}, quick=True)
+    sim = Simulation(cfg)
+    for alpha in (0.0, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2, None):
+        lap = (registry.create("laplacians", "cleary_monaghan") if alpha is None else
+               registry.create("laplacians", "exact_projection", stabilisation=alpha))
+        st_ = ISPHStepper(sim.setup, sim.kernel, lap,
+                          registry.create("solvers", "direct", rtol=1e-12), sim.dt, sim.h,
+                          sim.stepper.num, sim.boundary)
+        s = State(x=sim.state.x.copy(), v=sim.state.v.copy(), p=sim.state.p.copy())
+        reps = [st_.step(s) for _ in range(20)]
+        ratios = ", ".join(f"{r.divergence_after / r.divergence_before:.2e}"
+                           for r in reps[::5])
+        name = "cleary_monaghan" if alpha is None else f"stabilisation {alpha:g}"
+        print(f"{name}: divergence after / before at steps 1, 6, 11, 16: {ratios}; hf "
+              f"after step 20 {high_frequency(s.x, s.p, sim.kernel, sim.h):.3f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=["taylor_green", "spindown"])
+    ap.add_argument("what", choices=["taylor_green", "spindown", "stabilisation"])
     ap.add_argument("runs", nargs="*", type=Path)
     args = ap.parse_args(argv)
     if args.what == "taylor_green":
         taylor_green()
+    if args.what == "stabilisation":
+        stabilisation()
     for run in args.runs:
         spindown(run)
     return 0
