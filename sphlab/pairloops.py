@@ -19,6 +19,13 @@ import os
 
 import numpy as np
 
+# Threads of numba's OpenMP layer that wait between parallel loops sleep instead of
+# spinning (the user's own OMP_WAIT_POLICY wins): spinning threads take the cores from
+# the serial parts of the step (the solve) and, on a machine shared with other
+# processes, made a two-thread Taylor-Green step at 14,400 particles 275 ms instead of
+# 101 ms (one thread: 74 ms; docs/performance.md)
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 try:  # pragma: no cover - depends on the environment
     import numba
     from numba import njit, prange

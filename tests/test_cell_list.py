@@ -248,3 +248,18 @@ def test_runs_on_one_and_two_threads_are_identical_and_record_it(monkeypatch):
         assert np.array_equal(u, v)
     with pytest.raises(config.ConfigError, match="threads"):
         config.resolve({"scene": {"name": "vortex_spindown"}, "numerics": {"threads": -1}})
+
+
+def test_openmp_threads_wait_passively_unless_the_user_says_otherwise():
+    import os
+    import subprocess
+    import sys
+
+    code = "import os, sphlab.pairloops; print(os.environ['OMP_WAIT_POLICY'])"
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True).stdout.strip()
+    assert out == "PASSIVE"
+    out = subprocess.run([sys.executable, "-c", code], env={**env, "OMP_WAIT_POLICY": "ACTIVE"},
+                         capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "ACTIVE"
