@@ -3,6 +3,8 @@
     python benchmarks/step_cost.py                  # everything (about 15 min on 2 cores)
     python benchmarks/step_cost.py --quick          # smaller sizes, fewer repeats
     python benchmarks/step_cost.py --part compare   # only the 14,273-particle comparison
+    python benchmarks/step_cost.py --part fast_flows                 # issue 15's two runs
+    python benchmarks/step_cost.py --part fast_flows --threads 1 --skins 0.2,0.3,0.45,0.6
 
 Part ``compare``: the vortex spin-down at 14,273 particles (lattice placement, cubic
 spline, h/dx 1.3, cleary_monaghan, rtol 1e-8, no-slip ghost walls, dt 0.001): the sphlab
@@ -24,8 +26,21 @@ from zero (AMG-CG and Jacobi-CG on the same matrix, for contrast), the peak resi
 memory of the process (resource.getrusage), the split per phase, and the fitted exponent
 of time ~ N^k (``--solver``, default pyamg_rs_fb).
 
+Part ``fast_flows`` (issue 15): the two runs as a user runs them, through
+``Simulation.run`` (checks and records included): ``configs/vortex_spindown.yaml --set
+particles.n=14273`` (Poisson-disk start) and ``configs/reference/taylor_green.yaml --set
+particles.n=14400 --set time.dt=8.68e-4`` (U = 1, CFL 0.1), for each thread count
+(``numerics.threads``, ``--threads``) and Verlet skin (``--skins``, units of h), in
+blocks of steps taken in turn; 40 steps each after 5 of warm-up by default. Reported:
+median and mean wall, median and mean CPU per step, the split (neighbours, operators,
+setup, solve, rest: the step less those, i.e. shifting, predictor, corrector, the
+initial guess; loop: the run loop between steps, checks and records), searches, CG
+iterations, the load average, and PySPH's published figures for the same Taylor-Green
+(the anchor).
+
 Results: a table on stdout and benchmarks/results/step_cost_<parts>.nc (xarray):
-step_cost_compare.nc, step_cost_scaling_<solver>.nc.
+step_cost_compare.nc, step_cost_scaling_<solver>.nc, step_cost_fast_flows.nc
+(step_cost_fast_flows_skins.nc with several skins).
 """
 
 from __future__ import annotations
@@ -227,7 +242,7 @@ def fast_flows(threads: list[int], skins: list[float], steps: int, block: int,
     return res
 
 
-def report_fast_flows(ff: dict) -> None:
+def report_fast_flows(ff: dict, stem: str = "step_cost_fast_flows") -> None:
     import xarray as xr
 
     from sphlab.output import write_atomic
@@ -276,7 +291,16 @@ def report_fast_flows(ff: dict) -> None:
     ds["iterations"] = ("variant", [V[k]["iterations"] for k in names], {"units": "1"})
     ds["search"] = ("variant", [V[k]["search"] for k in names])
     ds["pair_backend"] = ("variant", [V[k]["backend"] for k in names])
-    print(f"wrote {write_atomic(ds, RESULTS / 'step_cost_fast_flows.nc')}")
+    ds.attrs["numba_threads_available"] = _numba_threads()
+    print(f"wrote {write_atomic(ds, RESULTS / f'{stem}.nc')}")
+
+
+def _numba_threads() -> int:
+    try:
+        import numba
+    except ImportError:
+        return 1
+    return int(numba.config.NUMBA_NUM_THREADS)
 
 
 # --------------------------------------------------------------------------- scaling
@@ -481,10 +505,11 @@ def main() -> None:
         print(json.dumps(child(a.child, a.steps, a.warmup, a.solver, a.jacobi)))
         return
     if a.part == "fast_flows":
-        report_fast_flows(fast_flows([int(t) for t in a.threads.split(",")],
-                                     [float(k) for k in a.skins.split(",")],
+        skins = [float(k) for k in a.skins.split(",")]
+        report_fast_flows(fast_flows([int(t) for t in a.threads.split(",")], skins,
                                      a.repeats if a.repeats != 30 else 40, a.block,
-                                     a.warmup if a.warmup != 3 else 5))
+                                     a.warmup if a.warmup != 3 else 5),
+                          "step_cost_fast_flows" + ("_skins" if len(skins) > 1 else ""))
         return
     sizes = [int(s) for s in a.sizes.split(",")]
     repeats = a.repeats
