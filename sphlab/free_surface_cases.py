@@ -3,7 +3,7 @@
 - ``dam_break``: a column of width a and height n^2 a (``scene.fill``: one rectangle in the
   lower-left corner) released at t = 0 under gravity. Diagnostics: the surge-front
   position (the largest x of a particle plus dx/2) and the residual column height at the
-  back wall (the fluid area within 2 dx of the left wall over the strip's width).
+  back wall (the top of the contiguous column of particles within dx of the left wall).
   Metrics: Z = front / a against Martin & Moyce (1952) and Koshizuka & Oka (1996) at
   their times T = t sqrt(2 g / a) <= ``T_MAX``, the height / (n^2 a) against Martin &
   Moyce at tau = t sqrt(g / a) (sphlab/data/README.md for the tables' provenance).
@@ -159,12 +159,18 @@ def impact_figure(ds: Any, bounds, height: float, g: float, rho: float, path: Pa
 def dam_break_diagnostics(x: np.ndarray, V: np.ndarray, bounds, dx: float
                           ) -> dict[str, float]:
     """Front position (the largest particle x plus dx/2) and the residual column height
-    at the back wall, the fluid area of the strip within 2 dx of the wall divided by its
-    width (a lone particle thrown up the wall does not count as the column), m."""
+    at the back wall: the top of the contiguous column of particles within one spacing
+    of the wall (walking up from the floor, a gap above 1.5 dx ends it, so a particle
+    thrown up the wall does not count), plus dx/2, m. (The fluid area of a strip at the
+    wall over its width, used before, does not fall with the column: the particles in
+    the strip spread sideways and stay in it; ``V`` is kept for the signature.)"""
     x0, _, y0, _ = bounds
-    strip = x[:, 0] - x0 < 2.0 * dx
+    ys = np.sort(x[x[:, 0] - x0 < dx, 1] - y0)
+    stops = np.flatnonzero(np.diff(np.concatenate([[0.0], ys])) > 1.5 * dx)
+    n_column = int(stops[0]) if stops.size else ys.size  # particles below the first gap
+    height = float(ys[n_column - 1] + 0.5 * dx) if n_column else float("nan")
     return {"front_position": float(np.max(x[:, 0]) - x0 + 0.5 * dx),
-            "column_height": float(np.sum(V[strip]) / (2.0 * dx))}
+            "column_height": height}
 
 
 def _compare(t_model: np.ndarray, q_model: np.ndarray, t_exp: np.ndarray,

@@ -316,6 +316,33 @@ def test_dam_break_metrics_against_the_tables():
     assert m["front_error_martin_moyce_offset_max"] < 2e-3
 
 
+def test_dam_break_column_height_follows_the_top_of_the_column():
+    """The column height is the top of the contiguous column of particles at the back
+    wall: a column of 10 particles (spacing dx) reads 10 dx; spreading the second row
+    sideways does not change it (the strip-area measure it replaced read the count of
+    particles within 2 dx of the wall, so a column that lowers by spreading sideways
+    kept its full height); lowering the top particle lowers it; a particle thrown up the
+    wall above a gap is ignored."""
+    from sphlab import free_surface_cases as fsc
+
+    dx, bounds = 0.1, (0.0, 4.0, 0.0, 3.0)
+    col = np.array([[0.05, 0.05 + k * dx] for k in range(10)])
+    second = col + [dx, 0.0]
+    V = np.ones(20)
+    h = fsc.dam_break_diagnostics(np.vstack([col, second]), V, bounds, dx)["column_height"]
+    assert abs(h - 1.0) < 1e-12
+    spread = second + [0.5 * dx, 0.0]
+    assert abs(fsc.dam_break_diagnostics(np.vstack([col, spread]), V, bounds, dx)[
+        "column_height"] - 1.0) < 1e-12
+    low = col.copy()
+    low[-1, 1] -= 0.04
+    assert abs(fsc.dam_break_diagnostics(np.vstack([low, second]), V, bounds, dx)[
+        "column_height"] - 0.96) < 1e-12
+    thrown = np.vstack([col, second, [[0.05, 2.0]]])
+    assert abs(fsc.dam_break_diagnostics(thrown, np.ones(21), bounds, dx)[
+        "column_height"] - 1.0) < 1e-12
+
+
 def test_impact_metrics_against_lobovsky():
     """The far-wall metrics read the bundled records at the probes that sit at the
     sensors: the experiment itself scores 0 (arrival, mean) and 1 (peak ratio); the same

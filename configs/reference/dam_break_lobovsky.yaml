@@ -3,12 +3,12 @@
 # the pressure on the far wall is sampled by probes at the experiment's sensors 1, 3 and 4
 # (3, 30 and 80 mm above the floor) and compared with its records
 # (sphlab/data/lobovsky2014_wall_pressure_sensor*.csv; metric_impact_*: arrival time,
-# peak, mean after the impact; figure *_impact.png).
+# peak, mean after the impact; figure *_impact.png), to tau = t sqrt(g/H) = 6.9.
 # Water's viscosity on free-slip walls (with no-slip walls at this viscosity the surge tip
-# diverges; docs/free_surface.md) and tension clipping. The run ends at t = 0.5 s
-# (tau = t sqrt(g/H) = 2.86), after the first impact: later the splash off the far wall
-# gains energy and the mechanical-energy check stops the run (t = 0.52 s at H/dx = 40,
-# 0.58 s at 20; docs/free_surface.md).
+# diverges; docs/free_surface.md) and tension clipping. The symmetric pressure gradient
+# is the negative adjoint of the difference divergence, so the projection cannot add
+# energy: with the harmonic form the impact adds 10 % of the flow's energy within
+# 0.15 s and the splash blows up (the mechanical-energy check stops it; docs/free_surface.md).
 #   sphlab run configs/reference/dam_break_lobovsky.yaml     # H/dx = 20, 800 particles
 scene:
   name: box
@@ -18,13 +18,14 @@ scene:
   density: 1000.0
   reference: dam_break
 particles: {n: 800}                # H / dx = 20
-time: {dt: 1.0e-3, t_end: 0.5, output_every: 0.05, adaptive: true, cfl: 0.25}
+time: {dt: 1.0e-3, t_end: 1.2, output_every: 0.05, adaptive: true, cfl: 0.25}
 physics: {viscosity: 1.0e-6, viscosity_kind: kinematic, gravity: 9.81}
 kernel: {name: cubic_spline, h_ratio: 1.3}
 laplacian: {name: cleary_monaghan}
 solver: {name: pyamg_cg, rtol: 1.0e-8}
 boundary: {name: hydrostatic_ghosts}
 shifting: {method: fickian}
+numerics: {pressure_gradient: symmetric}
 free_surface: {detection: divergence, clip_tension: true}
 probes:
   - {position: [1.6097, 0.003], quantities: [pressure], name: sensor1}
