@@ -160,13 +160,13 @@ def dam_break_diagnostics(x: np.ndarray, V: np.ndarray, bounds, dx: float
                           ) -> dict[str, float]:
     """Front position (the largest particle x plus dx/2) and the residual column height
     at the back wall: the top of the contiguous column of particles within one spacing
-    of the wall (walking up from the floor, a gap above 1.5 dx ends it, so a particle
+    of the wall (walking up from the floor, a gap above 2.5 dx ends it, so a particle
     thrown up the wall does not count), plus dx/2, m. (The fluid area of a strip at the
     wall over its width, used before, does not fall with the column: the particles in
     the strip spread sideways and stay in it; ``V`` is kept for the signature.)"""
     x0, _, y0, _ = bounds
     ys = np.sort(x[x[:, 0] - x0 < dx, 1] - y0)
-    stops = np.flatnonzero(np.diff(np.concatenate([[0.0], ys])) > 1.5 * dx)
+    stops = np.flatnonzero(np.diff(np.concatenate([[0.0], ys])) > 2.5 * dx)
     n_column = int(stops[0]) if stops.size else ys.size  # particles below the first gap
     height = float(ys[n_column - 1] + 0.5 * dx) if n_column else float("nan")
     return {"front_position": float(np.max(x[:, 0]) - x0 + 0.5 * dx),
