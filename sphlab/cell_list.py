@@ -88,6 +88,17 @@ if numba is not None:
         return k, kf
 
     @_jit
+    def _find(indices, lo, hi, j):
+        """Position of column j in the sorted indices[lo:hi] (binary search)."""
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if indices[mid] < j:
+                lo = mid + 1
+            else:
+                hi = mid
+        return lo
+
+    @_jit
     def _room(cx, cy, nx, ny, start):
         """Points in the 3 x 3 cells around (cx, cy)."""
         x_lo = max(cx - 1, 0)
@@ -204,11 +215,18 @@ if numba is not None:
             if extra[i] == 0:
                 length[i] = raw[i + 1] - raw[i]
                 continue
-            row = np.sort(cols[raw[i]:raw[i + 1]])
+            r0 = raw[i]
+            for e in range(r0 + 1, raw[i + 1]):  # insertion sort (a few dozen entries)
+                v = cols[e]
+                q = e
+                while q > r0 and cols[q - 1] > v:
+                    cols[q] = cols[q - 1]
+                    q -= 1
+                cols[q] = v
             m = 0
-            for e in range(row.shape[0]):
-                if m == 0 or row[e] != cols[raw[i] + m - 1]:
-                    cols[raw[i] + m] = row[e]
+            for e in range(r0, raw[i + 1]):  # duplicates (image sources) removed
+                if m == 0 or cols[e] != cols[r0 + m - 1]:
+                    cols[r0 + m] = cols[e]
                     m += 1
             length[i] = m
         indptr = np.empty(n + 1, np.int64)
@@ -224,8 +242,7 @@ if numba is not None:
             if extra[i] == 0:
                 slot_diag[i] = indptr[i] + lower[i]
             else:
-                slot_diag[i] = indptr[i] + np.searchsorted(
-                    indices[indptr[i]:indptr[i + 1]], i)
+                slot_diag[i] = _find(indices, indptr[i], indptr[i + 1], i)
         slot_a = np.empty(P, np.int64)
         slot_b = np.empty(n_ff, np.int64)
         for k in prange(P):
@@ -240,14 +257,13 @@ if numba is not None:
                 if j == i:
                     slot_a[k] = nnz
                     continue
-            slot_a[k] = indptr[i] + np.searchsorted(indices[indptr[i]:indptr[i + 1]], j)
+            slot_a[k] = _find(indices, indptr[i], indptr[i + 1], j)
         for k in prange(n_ff):
             i = b[k]
             if extra[i] == 0:
                 slot_b[k] = indptr[i] + pos_b[k] - raw[i]
             else:
-                slot_b[k] = indptr[i] + np.searchsorted(
-                    indices[indptr[i]:indptr[i + 1]], a[k])
+                slot_b[k] = _find(indices, indptr[i], indptr[i + 1], a[k])
         # the pairs of each particle, for per-particle sums (sphlab.pairloops *_g):
         # [ff0[i], ff0[i+1]) fluid-fluid pairs with a = i, [fi0[i], fi0[i+1]) image
         # pairs with a = i, bk[bptr[i]:bptr[i+1]] fluid-fluid pairs with b = i (in
@@ -281,6 +297,18 @@ if numba is not None:
                 (ff0, fi0, bptr, bk, tpos, aT, slot_bT))
 
 
+    # the same functions compiled without threads, for one thread (they compile in a
+    # third of the time: a first run compiles only what it uses)
+    _pairs_serial = _jit(_pairs.py_func)
+    _pattern_serial = _jit(_pattern.py_func)
+
+
+def _serial() -> bool:
+    from . import pairloops
+
+    return pairloops.threads() < 2
+
+
 def search(x: np.ndarray, n: int, r: float) -> tuple[np.ndarray, np.ndarray, int]:
     """Candidate pairs of the points x (the n fluid particles first, then the images)
     within distance r (at most r, as ``cKDTree.query_pairs``): (a, b, n_ff), fluid-fluid
@@ -298,8 +326,8 @@ def search(x: np.ndarray, n: int, r: float) -> tuple[np.ndarray, np.ndarray, int
     span = max(float(np.ptp(xs)), float(np.ptp(ys)), cell)
     cell = max(cell, span / max(np.sqrt(4.0 * len(xs)), 1.0))
     cid, start, order, nx, ny = _bin(xs, ys, cell)
-    a, b, n_ff = _pairs(xs, ys, n, float(r) * float(r), cid, start, order, nx, ny,
-                         1024)
+    pairs = _pairs_serial if _serial() else _pairs
+    a, b, n_ff = pairs(xs, ys, n, float(r) * float(r), cid, start, order, nx, ny, 1024)
     return a.astype(np.intp, copy=False), b.astype(np.intp, copy=False), int(n_ff)
 
 
@@ -309,4 +337,4 @@ def pattern(a: np.ndarray, b: np.ndarray, src_b: np.ndarray, n_ff: int, n: int):
     the gather index (ff0, fi0, bptr, bk, tpos, aT, slot_bT) lists each particle's
     pairs (a-end ranges, b-end pairs in transposed order) for per-particle sums.
     ``a`` must be sorted (the cell list's order)."""
-    return _pattern(a, b, src_b, int(n_ff), int(n))
+    return (_pattern_serial if _serial() else _pattern)(a, b, src_b, int(n_ff), int(n))

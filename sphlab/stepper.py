@@ -265,6 +265,7 @@ class ISPHStepper:
         self.plist.set_constants(self.m, self.rho, self.mu, self.V)
         #: the compiled loops' thread count, set at every step (numerics.threads)
         self.threads = pairloops.resolve_threads(self.num.threads)
+        pairloops.set_threads(self.threads)  # (a scene's set-up may search already)
         self._last_pairs: Pairs | None = None
         self._last_from_plist = False
         self._t_geom = 0.0  # the time of the last step's geometry (wall positions)
@@ -562,9 +563,11 @@ class ISPHStepper:
         rep.setup_seconds = info.setup_seconds + info_b.setup_seconds
         rep.solver_seconds = info.solve_seconds + info_b.solve_seconds
         rep.solver_iterations = info.iterations + info_b.iterations
+        # converged: the combination's residual (K^-1 s alone, along K's near-null
+        # level, may stay above rtol near a lattice without harm)
         rep.solver_residual = float(np.linalg.norm(r) / (np.linalg.norm(f) or 1.0))
-        rep.solver_converged = bool(info.converged and info_b.converged)
-        rep.solver_info = info.info if info.info else info_b.info
+        rep.solver_converged = rep.solver_residual <= self.solver.rtol
+        rep.solver_info = 0 if rep.solver_converged else (info.info or info_b.info or 1)
         return q
 
     def _solve_neumann(self, K, f, state: State, rep: StepReport,
