@@ -316,6 +316,8 @@ def search(x: np.ndarray, n: int, r: float) -> tuple[np.ndarray, np.ndarray, int
     a then b. Image-image pairs are left out."""
     xs = np.ascontiguousarray(x[:, 0], dtype=float)
     ys = np.ascontiguousarray(x[:, 1], dtype=float)
+    if not (np.isfinite(xs).all() and np.isfinite(ys).all()):  # as cKDTree
+        raise ValueError("data must be finite, check for nan or inf values")
     if n == 0:
         e = np.empty(0, np.intp)
         return e, e.copy(), 0

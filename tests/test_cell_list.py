@@ -79,6 +79,17 @@ def test_cell_list_with_crowded_and_spread_out_particles():
     assert n_ff == int(np.count_nonzero(ab[:, 1] < 250))
 
 
+def test_cell_list_refuses_positions_that_are_not_finite():
+    x = np.random.default_rng(5).random((100, 2))
+    for bad in (np.nan, np.inf):
+        y = x.copy()
+        y[7, 1] = bad
+        with pytest.raises(ValueError, match="finite"):
+            cell_list.search(y, 90, 0.1)
+    a, b, n_ff = cell_list.search(x[:0], 0, 0.1)
+    assert len(a) == len(b) == n_ff == 0
+
+
 def test_cell_list_is_the_same_on_any_number_of_threads():
     if numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip("numba has one thread here")
