@@ -414,7 +414,8 @@ def test_exact_projection_declares_what_the_contract_suite_checks():
     ("reference/hydrostatic.yaml", [], "boundary.name = 'hydrostatic_ghosts'.*accepted"),
     ("reference/taylor_green.yaml", ["numerics.pressure_gradient=symmetric"],
      "numerics.pressure_gradient = 'symmetric'.*accepted"),
-    ("reference/dam_break.yaml", ["boundary.name=mirror_ghosts"],
+    ("reference/dam_break.yaml", ["boundary.name=mirror_ghosts",
+                                  "numerics.pressure_gradient=harmonic"],
      "free_surface.detection.*accepted"),
 ])
 def test_exact_projection_refusals_exit_2_naming_the_key(tmp_path, capsys, config, sets,
