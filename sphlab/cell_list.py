@@ -264,25 +264,38 @@ if numba is not None:
                 slot_b[k] = indptr[i] + pos_b[k] - raw[i]
             else:
                 slot_b[k] = _find(indices, indptr[i], indptr[i + 1], a[k])
-        # the pairs of each particle, for per-particle sums (sphlab.pairloops *_g):
-        # [ff0[i], ff0[i+1]) fluid-fluid pairs with a = i, [fi0[i], fi0[i+1]) image
-        # pairs with a = i, bk[bptr[i]:bptr[i+1]] fluid-fluid pairs with b = i (in
-        # pair order: the "transposed" order; tpos the inverse, aT and slot_bT a and
-        # slot_b in that order)
-        fi0 = np.empty(n + 1, np.int64)
-        fi0[0] = n_ff
-        cnt = np.zeros(n, np.int64)
+        return indptr.astype(np.int32), indices, slot_a, slot_b, slot_diag
+
+
+    @_pjit
+    def _gather(a, b, n_ff, n, slot_b):
+        """Each particle's pairs, for the per-particle sums (sphlab.pairloops *_g):
+        [ff0[i], ff0[i+1]) the fluid-fluid pairs with a = i, [fi0[i], fi0[i+1]) the image
+        pairs with a = i, bk[bptr[i]:bptr[i+1]] the fluid-fluid pairs with b = i in pair
+        order (the transposed order; tpos its inverse, aT and slot_bT a and slot_b in
+        that order). ``a`` sorted (the cell list's order)."""
+        P = a.shape[0]
+        n_a = np.zeros(n, np.int64)
+        n_i = np.zeros(n, np.int64)
+        n_b = np.zeros(n, np.int64)
+        for k in range(n_ff):
+            n_a[a[k]] += 1
+            n_b[b[k]] += 1
         for k in range(n_ff, P):
-            cnt[a[k]] += 1
+            n_i[a[k]] += 1
+        ff0 = np.empty(n + 1, np.int64)
+        fi0 = np.empty(n + 1, np.int64)
         bptr = np.empty(n + 1, np.int64)
+        ff0[0] = 0
+        fi0[0] = n_ff
         bptr[0] = 0
         for i in range(n):
-            fi0[i + 1] = fi0[i] + cnt[i]
-            bptr[i + 1] = bptr[i] + lower[i]
+            ff0[i + 1] = ff0[i] + n_a[i]
+            fi0[i + 1] = fi0[i] + n_i[i]
+            bptr[i + 1] = bptr[i] + n_b[i]
+        fill = bptr[:-1].copy()
         bk = np.empty(n_ff, np.int64)
         tpos = np.empty(n_ff, np.int64)
-        for i in prange(n):
-            fill[i] = bptr[i]
         for k in range(n_ff):
             e = fill[b[k]]
             bk[e] = k
@@ -293,13 +306,72 @@ if numba is not None:
         for e in prange(n_ff):
             aT[e] = a[bk[e]]
             slot_bT[e] = slot_b[bk[e]]
-        return (indptr.astype(np.int32), indices, slot_a, slot_b, slot_diag,
-                (ff0, fi0, bptr, bk, tpos, aT, slot_bT))
+        return ff0, fi0, bptr, bk, tpos, aT, slot_bT
 
+    @_jit
+    def _pairs_serial(xs, ys, n, r2, cid, start, order, nx, ny, chunk):
+        """:func:`_pairs` in one pass (one thread): each particle's partners appended as
+        they are found (the same pairs in the same order)."""
+        sx = xs[order]
+        sy = ys[order]
+        cap = 8 * n + 64
+        Af = np.empty(cap, np.int64)
+        Bf = np.empty(cap, np.int64)
+        Ai = np.empty(cap // 4 + 64, np.int64)
+        Bi = np.empty(cap // 4 + 64, np.int64)
+        F = 0
+        G = 0
+        buf = np.empty(64, np.int64)
+        for a in range(n):
+            c = cid[a]
+            cx = c % nx
+            cy = c // nx
+            room = _room(cx, cy, nx, ny, start)
+            if room > buf.shape[0]:
+                buf = np.empty(2 * room, np.int64)
+            k, kf = _scan(a, xs[a], ys[a], cx, cy, nx, ny, start, order, sx, sy, r2, n,
+                          buf, True)
+            for e in range(1, k):
+                v = buf[e]
+                j = e
+                while j > 0 and buf[j - 1] > v:
+                    buf[j] = buf[j - 1]
+                    j -= 1
+                buf[j] = v
+            if F + kf > Af.shape[0]:
+                m = 2 * (F + kf)
+                Af2 = np.empty(m, np.int64)
+                Bf2 = np.empty(m, np.int64)
+                Af2[:F] = Af[:F]
+                Bf2[:F] = Bf[:F]
+                Af = Af2
+                Bf = Bf2
+            if G + k - kf > Ai.shape[0]:
+                m = 2 * (G + k - kf)
+                Ai2 = np.empty(m, np.int64)
+                Bi2 = np.empty(m, np.int64)
+                Ai2[:G] = Ai[:G]
+                Bi2[:G] = Bi[:G]
+                Ai = Ai2
+                Bi = Bi2
+            for e in range(kf):
+                Af[F + e] = a
+                Bf[F + e] = buf[e]
+            for e in range(k - kf):
+                Ai[G + e] = a
+                Bi[G + e] = buf[kf + e]
+            F += kf
+            G += k - kf
+        A = np.empty(F + G, np.int64)
+        B = np.empty(F + G, np.int64)
+        A[:F] = Af[:F]
+        B[:F] = Bf[:F]
+        A[F:] = Ai[:G]
+        B[F:] = Bi[:G]
+        return A, B, F
 
     # the same functions compiled without threads, for one thread (they compile in a
     # third of the time: a first run compiles only what it uses)
-    _pairs_serial = _jit(_pairs.py_func)
     _pattern_serial = _jit(_pattern.py_func)
 
 
@@ -334,9 +406,13 @@ def search(x: np.ndarray, n: int, r: float) -> tuple[np.ndarray, np.ndarray, int
 
 
 def pattern(a: np.ndarray, b: np.ndarray, src_b: np.ndarray, n_ff: int, n: int):
-    """(indptr int32, indices int32, slot_a, slot_b, slot_diag, gather index) of the
-    pair list's CSR pattern (see :meth:`sphlab.neighbours.PairList._build_pattern`);
-    the gather index (ff0, fi0, bptr, bk, tpos, aT, slot_bT) lists each particle's
-    pairs (a-end ranges, b-end pairs in transposed order) for per-particle sums.
-    ``a`` must be sorted (the cell list's order)."""
+    """(indptr int32, indices int32, slot_a, slot_b, slot_diag) of the pair list's CSR
+    pattern (see :meth:`sphlab.neighbours.PairList._build_pattern`); ``a`` must be
+    sorted (the cell list's order)."""
     return (_pattern_serial if _serial() else _pattern)(a, b, src_b, int(n_ff), int(n))
+
+
+def gather_index(a: np.ndarray, b: np.ndarray, n_ff: int, n: int, slot_b: np.ndarray):
+    """(ff0, fi0, bptr, bk, tpos, aT, slot_bT): each particle's pairs for the parallel
+    per-particle sums (see ``_gather``); ``a`` sorted (the cell list's order)."""
+    return _gather(a, b, int(n_ff), int(n), slot_b)

@@ -366,8 +366,8 @@ class PairList:
         self._cache: dict[tuple, np.ndarray] = {}
         self._buffers: dict | None = None  # see buffer
         self._S_a = self._S_b = None  # see S_a, S_b
-        #: each particle's pairs (cell-list search): the compiled loops then sum per
-        #: particle, in parallel (sphlab.pairloops, *_g), None: they scatter pair by pair
+        #: each particle's pairs (cell-list search, built when the sums first run in
+        #: parallel after a search; sphlab.cell_list.gather_index), None: not built
         self.gather_index: tuple | None = None
         self._parallel = False  # see gather
 
@@ -433,8 +433,8 @@ class PairList:
             a, b, self.n_ff = cell_list.search(images.x, n, r_s)
             self.a, self.b = a, b
             self.src_b = images.src[b].astype(np.intp)
-            (self.indptr, self.indices, self.slot_a, self.slot_b, self.slot_diag,
-             self.gather_index) = cell_list.pattern(a, b, self.src_b, self.n_ff, n)
+            (self.indptr, self.indices, self.slot_a, self.slot_b,
+             self.slot_diag) = cell_list.pattern(a, b, self.src_b, self.n_ff, n)
             self.n_nz = len(self.indices)
         else:
             self._search_kdtree(images, n, r_s)
@@ -543,8 +543,7 @@ class PairList:
         blocks = self.blocks()
         if self.backend == "numba" and self._kernel_code >= 0:  # one compiled pass
             values = self._geometry_buffers()
-            self._parallel = (self.gather_index is not None
-                              and pairloops.threads() >= self.parallel_threads)
+            self._parallel = self._use_parallel()
             if not self._parallel:
                 pairloops.geometry(xs, ys, self.a, self.b, self.r_c**2, self.h,
                                    self._kernel_code, self._kernel_sigma, *values)
@@ -562,8 +561,7 @@ class PairList:
         for k, v in zip(self._GEOMETRY, values, strict=True):
             setattr(self, k, v)
         if not (self.backend == "numba" and self._kernel_code >= 0):
-            self._parallel = (self.gather_index is not None
-                              and pairloops.threads() >= self.parallel_threads)
+            self._parallel = self._use_parallel()
         if self._parallel and not (self.backend == "numba" and self._kernel_code >= 0):
             bk = self.gather_index[3]
             for buf, k in zip(self._transposed_buffers(), self._TRANSPOSED, strict=True):
@@ -571,6 +569,17 @@ class PairList:
         return rebuilt
 
     _GEOMETRY = ("dx", "dy", "r2", "inside", "r", "W", "F", "gx", "gy")
+
+    def _use_parallel(self) -> bool:
+        """Whether this update's sums run per particle in parallel: the cell list's
+        pairs and at least ``parallel_threads`` threads (the gather index is built on
+        first use after a search)."""
+        if self.search != "cell_list" or pairloops.threads() < self.parallel_threads:
+            return False
+        if self.gather_index is None:
+            self.gather_index = cell_list.gather_index(self.a, self.b, self.n_ff,
+                                                       self.n_fluid, self.slot_b)
+        return True
     #: per-pair values the per-particle sums read at the b end of the fluid-fluid
     #: pairs, copied into the transposed order (``gather_index``) at every update
     _TRANSPOSED = ("gx", "gy", "F", "r2", "W")
