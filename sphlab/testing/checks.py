@@ -548,11 +548,19 @@ def _laplacian_structure(lap: Laplacian, case) -> list[Item]:
         items.append(Item("max |row sum| / row sum |L_ij|",
                           float(np.max(np.abs(row_sum) / row_abs)), ROUNDING_BOUND))
     if lap.definite and not getattr(lap, "m_matrix", True):
+        from scipy.linalg import LinAlgError, cholesky, eigh
+
         K = -(system.L.toarray() * system.row_weights[:, None])
-        eig = np.linalg.eigvalsh(0.5 * (K + K.T))
-        scale = float(np.max(np.abs(eig))) or 1.0
-        items.append(Item("min eigenvalue of -diag(w) L (symmetric part) / max |eigenvalue|",
-                          float(eig.min()) / scale, -1e-10, ">="))
+        K = 0.5 * (K + K.T)
+        scale = float(np.abs(K).sum(axis=1).max()) or 1.0  # >= the largest eigenvalue
+        try:  # K + 1e-10 scale I positive definite: the cheap test that passes
+            cholesky(K + 1e-10 * scale * np.eye(len(K)), check_finite=False)
+            lam_min = 0.0
+        except LinAlgError:  # the smallest eigenvalue, for the report
+            lam_min = float(eigh(K, eigvals_only=True, subset_by_index=[0, 0])[0])
+        items.append(Item("min eigenvalue of -diag(w) L (symmetric part) / max row sum "
+                          "|K_ij| (0: above -1e-10 by Cholesky)", lam_min / scale, -1e-10,
+                          ">="))
     elif lap.definite:
         off = L.row != L.col
         neg_off = np.where(off, np.maximum(-L.data, 0.0), 0.0) / row_abs[L.row]
