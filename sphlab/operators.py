@@ -10,7 +10,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import pairloops as _nb
-from .neighbours import PairList, Pairs, PairView
+from .neighbours import Images, PairList, Pairs, PairView
 
 DIVERGENCE_WEIGHTS = ("volume", "mass")
 
@@ -97,6 +97,14 @@ def velocity_components(plist: PairList, v: np.ndarray, dv_body: np.ndarray | No
                         ) -> tuple[np.ndarray, np.ndarray]:
     """Velocity (x, y) of every point (fluid then images) for the fluid velocity v
     (``dv_body``: see :meth:`sphlab.neighbours.Images.velocity`)."""
+    im = plist.images
+    if plist.backend == "numba" and type(im).velocity is Images.velocity \
+            and v.dtype == float and im.a.dtype == float and im.b.dtype == float:
+        # one compiled pass, the same operations as Images.velocity
+        dv = np.empty(0) if dv_body is None else np.asarray(dv_body, dtype=float).ravel()
+        if dv.shape[0] in (0, 2):
+            return _nb.point_velocity(im.src, im.a, im.b, np.ascontiguousarray(v), dv,
+                                      im.n_fluid)
     v_all = plist.images.velocity(v, dv_body)
     return np.ascontiguousarray(v_all[:, 0]), np.ascontiguousarray(v_all[:, 1])
 

@@ -293,6 +293,25 @@ if numba is not None:
         return out
 
     @_jit
+    def point_velocity(src, a_map, b_map, v, dv, n):
+        """Velocity components of every point, a * v[src] + b (Images.velocity), with
+        the images' (1 - a) dv added when dv has two entries (the same operations)."""
+        m = src.shape[0]
+        vx = np.empty(m)
+        vy = np.empty(m)
+        body = dv.shape[0] == 2
+        for p in range(m):
+            s = src[p]
+            ux = a_map[p, 0] * v[s, 0] + b_map[p, 0]
+            uy = a_map[p, 1] * v[s, 1] + b_map[p, 1]
+            if body and p >= n:
+                ux += (1.0 - a_map[p, 0]) * dv[0]
+                uy += (1.0 - a_map[p, 1]) * dv[1]
+            vx[p] = ux
+            vy[p] = uy
+        return vx, vy
+
+    @_jit
     def fickian(a, b, src_b, n_ff, W, gx, gy, V, W_dx, R, uniform, n):
         """Concentration gradient of Fickian shifting with n = 4 (sphlab.shifting):
         f = 1 + R (W / W_dx)^4, a gets V_b f grad_W, b gets -V_a f grad_W (V[0] times

@@ -274,3 +274,18 @@ def test_openmp_threads_wait_passively_unless_the_user_says_otherwise():
     out = subprocess.run([sys.executable, "-c", code], env={**env, "OMP_WAIT_POLICY": "ACTIVE"},
                          capture_output=True, text=True, check=True).stdout.strip()
     assert out == "ACTIVE"
+
+
+@pytest.mark.parametrize("sides", ["no_slip", "free_slip", "periodic"])
+def test_compiled_point_velocities_equal_the_images_to_the_bit(sides):
+    """operators.velocity_components on the numba backend: Images.velocity's values,
+    with and without the body-force share of the images."""
+    from sphlab import operators as op
+
+    setup = _setup(900, sides=sides)
+    _, pc = _pair_lists(setup)
+    v = setup.v + 0.1
+    for dv in (None, np.array([0.0, -9.81e-3])):
+        got = op.velocity_components(pc, v, dv)
+        want = pc.images.velocity(v, dv)
+        assert np.array_equal(got[0], want[:, 0]) and np.array_equal(got[1], want[:, 1])
