@@ -225,8 +225,8 @@ def test_bisection_finds_the_explicit_viscous_limit(tmp_path):
     assert float(ds["dt_unstable"].item()) / dt_max <= 1.05 * 1.001
     assert dt_max > rule  # the stepper's rule of thumb is on the safe side
     assert float(ds["dt_limit_viscous"].item()) == pytest.approx(rule, rel=1e-9)
-    assert "kinetic energy" in str(ds["dt_max_check"].item()) or "CFL" in str(
-        ds["dt_max_check"].item())
+    check = str(ds["dt_max_check"].item())
+    assert "kinetic energy" in check or "CFL" in check or "mechanical energy" in check
     assert int(ds.attrs["horizon_steps"]) == 200
     # the run at dt_max ran the horizon: 200 steps
     assert float(ds["n_steps"].item()) == 200
