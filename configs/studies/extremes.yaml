@@ -72,8 +72,9 @@ parts:
       shifting.method: [none, fickian]
   # every kernel x every Laplacian, spin-down with shifting, at a CFL-limited and a
   # viscosity-limited viscosity; the indefinite kernel_second_derivative Laplacian needs a
-  # non-symmetric solver (BiCGStab-ILU), the non-symmetric fatehi_manzari and
-  # exact_projection the direct solver (docs/operators.md), the others get the AMG-CG of
+  # non-symmetric solver (BiCGStab-ILU), the non-symmetric fatehi_manzari and the
+  # exact_projection (symmetric, direct its fastest) the direct solver (docs/operators.md),
+  # the others get the AMG-CG of
   # the configs
   plugins:
     problems:

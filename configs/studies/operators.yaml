@@ -6,7 +6,8 @@
 #   corr+visc   renormalised,                      consistent viscosity, cleary_monaghan,  pyamg_rs
 #   consistent  renormalised,                      consistent viscosity, fatehi_manzari,   direct
 #   exact       renormalised,                      Morris,               exact_projection, direct
-# (the two non-symmetric Laplacians refuse the CG-type solvers: sphlab.compat) on the
+# (fatehi_manzari, non-symmetric, refuses the CG-type solvers: sphlab.compat; the
+# exact projection D diag(1/m) D^T diag(V) is symmetric, but direct is its fastest) on the
 # Taylor-Green vortex (exact solution: relative L1 error), the vortex spin-down and
 # Rayleigh-Taylor (against a reference run of the default operators at 4x N).
 #   sphlab bench configs/studies/operators.yaml --quick -o out/operators_quick
@@ -14,7 +15,7 @@
 name: operators
 description: >-
   Default SPH operators against the renormalised gradient, the Fatehi-Manzari consistent
-  Laplacian and the exact projection D diag(1/rho) G on Taylor-Green, the spin-down and
+  Laplacian and the exact projection D G (G = -D^*, the adjoint gradient) on Taylor-Green, the spin-down and
   Rayleigh-Taylor.
 problems:
   taylor_green:
