@@ -99,9 +99,11 @@ def test_coincident_particles_in_the_laplacian(laplacian):
     k = create("kernels", "cubic_spline")
     pairs = cloud.pairs(k, 1.3 / N)
     m = np.full(len(pairs.images.x), 1.0 / N**2)
-    system = create("laplacians", laplacian).assemble(pairs, m, np.ones_like(m))
+    lap = create("laplacians", laplacian)
+    system = lap.assemble(pairs, m, np.ones_like(m))
     assert np.all(np.isfinite(system.L.data))
-    assert np.abs(system.L @ np.ones(len(x))).max() <= 1e-12 * np.abs(system.L).max()
+    if lap.neumann:  # constants in the null space (not exact_projection's: G 1 != 0)
+        assert np.abs(system.L @ np.ones(len(x))).max() <= 1e-12 * np.abs(system.L).max()
 
 
 @pytest.mark.parametrize("path", PATHS)
@@ -164,9 +166,11 @@ def test_particle_on_the_wall_in_the_laplacian():
     assert own.any() and np.all(pairs.r[own] == 0)  # its own ghost, at its own place
     for name in LAPLACIANS:
         m = np.full(len(pairs.images.x), 1.0 / N**2)
-        L = create("laplacians", name).assemble(pairs, m, np.ones_like(m)).L
+        lap = create("laplacians", name)
+        L = lap.assemble(pairs, m, np.ones_like(m)).L
         assert np.all(np.isfinite(L.data))
-        assert abs((L @ np.ones(len(x)))[0]) <= 1e-12 * abs(L[0, 0])
+        if lap.neumann:  # (exact_projection: constants are not in its null space)
+            assert abs((L @ np.ones(len(x)))[0]) <= 1e-12 * abs(L[0, 0])
 
 
 # --------------------------------------------------------------------------- h/dx range

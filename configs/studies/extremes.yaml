@@ -83,7 +83,7 @@ parts:
     axes:
       kernel.name: [cubic_spline, quintic_spline, wendland_c2, wendland_c4]
       laplacian.name: [cleary_monaghan, arithmetic_mean, morris, kernel_second_derivative,
-                       fatehi_manzari, exact_projection]
+                       fatehi_manzari, exact_projection, exact_projection_difference]
       solver:
         key: solver
         values:
@@ -95,7 +95,8 @@ parts:
     cases:
       - {laplacian: [cleary_monaghan, arithmetic_mean, morris], solver: amg_cg}
       - {laplacian: kernel_second_derivative, solver: bicgstab_ilu}
-      - {laplacian: [fatehi_manzari, exact_projection], solver: direct}
+      - {laplacian: [fatehi_manzari, exact_projection, exact_projection_difference],
+         solver: direct}
     quick:
       axes:
         physics.viscosity: [1.0e-3]
