@@ -135,26 +135,31 @@ if numba is not None:
                 sigma / h * (-(14.0 / 3.0) * q * s5 * (1.0 + 2.5 * q)))
 
     @_jit
+    def _pair_geometry(xs, ys, i, j, r_c2, h, code, sigma):
+        """One candidate pair's dx, dy, r^2, r, inside, W and F (W = F = 0 beyond r_c)."""
+        ddx = xs[i] - xs[j]
+        ddy = ys[i] - ys[j]
+        rr2 = ddx * ddx + ddy * ddy
+        rr = np.sqrt(rr2)
+        ins = rr2 < r_c2
+        # evaluated for every candidate and masked (no branch: as the numpy path)
+        one = 1.0 if ins else 0.0
+        w, dw = _kernel(code, rr, h, sigma)
+        w = w * one
+        f = (dw / rr if rr > 0.0 else 0.0) * one
+        return ddx, ddy, rr2, rr, ins, w, f
+
+    @_jit
     def geometry(xs, ys, a, b, r_c2, h, code, sigma, dx, dy, r2, inside, r, W, F, gx, gy):
         """PairList geometry of every candidate pair, into the given arrays."""
         for k in range(a.shape[0]):
-            i = a[k]
-            j = b[k]
-            ddx = xs[i] - xs[j]
-            ddy = ys[i] - ys[j]
-            rr2 = ddx * ddx + ddy * ddy
-            rr = np.sqrt(rr2)
+            ddx, ddy, rr2, rr, ins, w, f = _pair_geometry(xs, ys, a[k], b[k], r_c2, h,
+                                                          code, sigma)
             dx[k] = ddx
             dy[k] = ddy
             r2[k] = rr2
             r[k] = rr
-            ins = rr2 < r_c2
             inside[k] = ins
-            # evaluated for every candidate and masked (no branch: as the numpy path)
-            one = 1.0 if ins else 0.0
-            w, dw = _kernel(code, rr, h, sigma)
-            w = w * one
-            f = (dw / rr if rr > 0.0 else 0.0) * one
             W[k] = w
             F[k] = f
             gx[k] = ddx * f
@@ -361,22 +366,13 @@ if numba is not None:
         the transposed copies of the fluid-fluid pairs' gx, gy, F, r2, W."""
         n_ff = tpos.shape[0]
         for k in prange(a.shape[0]):
-            i = a[k]
-            j = b[k]
-            ddx = xs[i] - xs[j]
-            ddy = ys[i] - ys[j]
-            rr2 = ddx * ddx + ddy * ddy
-            rr = np.sqrt(rr2)
+            ddx, ddy, rr2, rr, ins, w, f = _pair_geometry(xs, ys, a[k], b[k], r_c2, h,
+                                                          code, sigma)
             dx[k] = ddx
             dy[k] = ddy
             r2[k] = rr2
             r[k] = rr
-            ins = rr2 < r_c2
             inside[k] = ins
-            one = 1.0 if ins else 0.0
-            w, dw = _kernel(code, rr, h, sigma)
-            w = w * one
-            f = (dw / rr if rr > 0.0 else 0.0) * one
             W[k] = w
             F[k] = f
             ex = ddx * f
