@@ -20,4 +20,10 @@ kernel: {name: cubic_spline, h_ratio: 1.3}
 laplacian: {name: cleary_monaghan}
 solver: {name: pyamg_rs, rtol: 1.0e-8, sweep: forward_backward}
 boundary: {name: hydrostatic_ghosts}
+# The chapter's 2 dx boundary layer (session 7): without it this run blows up next to the
+# left wall at t = 2.9 s (CFL check at t = 3.09 s in the chapter study; max speed 0.41 ->
+# 2.6 m/s from t = 2.8 to 3.0 s, also with viscosity_eta 0.01; mirror_ghosts at 2.37 s);
+# with it the run ends ok at t = 6 (tips 0.344 / -0.358, 0.675 / -0.811, 0.891 / -0.939
+# at t = 2 / 4 / 6; docs/two_phase.md).
+numerics: {boundary_layer: 2.0}
 shifting: {method: fickian}

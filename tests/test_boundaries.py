@@ -185,8 +185,9 @@ def test_particle_mirrored_back_across_a_wall_reverses_its_normal_velocity():
 def test_boundary_layer_freezes_the_wall_slab_and_no_shipped_config_uses_it():
     """The chapter's boundary layer (2 dx) keeps the fluid next to the walls at the wall
     velocity whatever the viscosity (measured: mean speed within 1 dx of the wall 1e-4
-    after 100 spin-down steps against 0.117 without it); no shipped configuration needs
-    it any more."""
+    after 100 spin-down steps against 0.117 without it); no shipped configuration uses
+    it but the long-wave Rayleigh-Taylor run, which blows up at t = 2.9 s without it
+    (session 7, docs/two_phase.md)."""
     over = {"particles.n": 400, "scene.placement": "lattice", "time.t_end": 0.1,
             "time.dt": 0.005}
     near = {}
@@ -204,6 +205,9 @@ def test_boundary_layer_freezes_the_wall_slab_and_no_shipped_config_uses_it():
         data = yaml.safe_load(path.read_text())
         layer = (data.get("numerics") or {}).get("boundary_layer", 0.0) \
             if isinstance(data, dict) else 0.0
+        if path.name == "rayleigh_taylor_long_wave.yaml":
+            assert layer == 2.0
+            continue
         assert not layer, f"{path.relative_to(ROOT)} uses the boundary layer"
 
 
