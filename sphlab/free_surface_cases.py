@@ -103,9 +103,9 @@ def impact_pressure_metrics(ds: Any, bounds, height: float, g: float, rho: float
     """The far-wall pressure at Lobovsky et al.'s sensors against the experiment, for each
     sensor a probe sits at: arrival (first tau with p / (rho g H) > ARRIVAL_PRESSURE) minus
     the experiment's, in units of sqrt(H/g); the peak p / (rho g H) over the run's time
-    range over the experiment's peak over the same range; and the mean over the
-    experiment's record from its arrival + 0.5 to the run's end (relative error), where
-    that window is at least 0.2 long."""
+    range over the experiment's peak over the same range; and the time average from the
+    experiment's arrival + 0.5 to the run's end against the experiment's (relative error;
+    a dry probe reads 0), where that window is at least 0.2 long."""
     out: dict[str, float] = {}
     t = ds["time"].values
     tau = t * math.sqrt(g / height)
@@ -156,14 +156,13 @@ def impact_figure(ds: Any, bounds, height: float, g: float, rho: float, path: Pa
 
 
 # --------------------------------------------------------------------------- dam break
-def dam_break_diagnostics(x: np.ndarray, V: np.ndarray, bounds, dx: float
-                          ) -> dict[str, float]:
+def dam_break_diagnostics(x: np.ndarray, bounds, dx: float) -> dict[str, float]:
     """Front position (the largest particle x plus dx/2) and the residual column height
     at the back wall: the top of the contiguous column of particles within one spacing
     of the wall (walking up from the floor, a gap above 2.5 dx ends it, so a particle
     thrown up the wall does not count), plus dx/2, m. (The fluid area of a strip at the
     wall over its width, used before, does not fall with the column: the particles in
-    the strip spread sideways and stay in it; ``V`` is kept for the signature.)"""
+    the strip spread sideways and stay in it.)"""
     x0, _, y0, _ = bounds
     ys = np.sort(x[x[:, 0] - x0 < dx, 1] - y0)
     stops = np.flatnonzero(np.diff(np.concatenate([[0.0], ys])) > 2.5 * dx)

@@ -463,6 +463,10 @@ class Simulation:
         idx = np.flatnonzero(err > threshold)
         return idx[np.argsort(-err[idx], kind="stable")][:MAX_INVOLVED].tolist()
 
+    def _most_energetic(self, speed: np.ndarray) -> np.ndarray:
+        """The 20 particles of largest kinetic energy m v^2 / 2, largest first."""
+        return np.argsort(-0.5 * self.setup.m * speed**2, kind="stable")[:20]
+
     def mechanical_energy(self) -> float:
         """Kinetic + potential energy, sum_i m_i (|v_i|^2 / 2 - g . x_i) (J per m depth)."""
         g = self.setup.gravity
@@ -531,8 +535,7 @@ class Simulation:
                              f"{c.cfl_max}", step, idx.tolist(), t)
         ke = self.kinetic_energy()
         if self.energy_available > 0 and ke > c.energy_growth_max * self.energy_available:
-            e_i = 0.5 * self.setup.m * speed**2
-            idx = np.argsort(-e_i, kind="stable")[:20]
+            idx = self._most_energetic(speed)
             return RunStatus("diverged", f"kinetic energy blow-up: {ke:.3g} is "
                              f"{ke / self.energy_available:.3g} times the energy available "
                              f"({self.energy_available:.3g}) > checks.energy_growth_max = "
@@ -541,8 +544,7 @@ class Simulation:
             E0, scale = self.energy_budget
             gain = (self.mechanical_energy() - E0) / scale
             if gain > c.energy_gain_max:
-                e_i = 0.5 * self.setup.m * speed**2
-                idx = np.argsort(-e_i, kind="stable")[:20]
+                idx = self._most_energetic(speed)
                 return RunStatus("diverged", f"mechanical energy gain: kinetic + potential "
                                  f"energy {gain:.3g} of the initial energy scale "
                                  f"({scale:.3g}) above its initial value, with no energy "

@@ -328,18 +328,17 @@ def test_dam_break_column_height_follows_the_top_of_the_column():
     dx, bounds = 0.1, (0.0, 4.0, 0.0, 3.0)
     col = np.array([[0.05, 0.05 + k * dx] for k in range(10)])
     second = col + [dx, 0.0]
-    V = np.ones(20)
-    h = fsc.dam_break_diagnostics(np.vstack([col, second]), V, bounds, dx)["column_height"]
+    h = fsc.dam_break_diagnostics(np.vstack([col, second]), bounds, dx)["column_height"]
     assert abs(h - 1.0) < 1e-12
     spread = second + [0.5 * dx, 0.0]
-    assert abs(fsc.dam_break_diagnostics(np.vstack([col, spread]), V, bounds, dx)[
+    assert abs(fsc.dam_break_diagnostics(np.vstack([col, spread]), bounds, dx)[
         "column_height"] - 1.0) < 1e-12
     low = col.copy()
     low[-1, 1] -= 0.04
-    assert abs(fsc.dam_break_diagnostics(np.vstack([low, second]), V, bounds, dx)[
+    assert abs(fsc.dam_break_diagnostics(np.vstack([low, second]), bounds, dx)[
         "column_height"] - 0.96) < 1e-12
     thrown = np.vstack([col, second, [[0.05, 2.0]]])
-    assert abs(fsc.dam_break_diagnostics(thrown, np.ones(21), bounds, dx)[
+    assert abs(fsc.dam_break_diagnostics(thrown, bounds, dx)[
         "column_height"] - 1.0) < 1e-12
 
 

@@ -733,8 +733,7 @@ class Box(Scene):
         from sphlab import free_surface_cases as fsc
 
         if self.reference == "dam_break":
-            return fsc.dam_break_diagnostics(state.x, setup.m / setup.rho, self._bounds,
-                                             setup.dx)
+            return fsc.dam_break_diagnostics(state.x, self._bounds, setup.dx)
         if self.reference == "elliptic_drop":
             a, b = fsc.drop_semi_axes(state.x, setup.m / setup.rho)
             return {"semi_axis_a": a, "semi_axis_b": b}
