@@ -43,6 +43,8 @@ import scipy.sparse.linalg as sla
 
 from sphlab.interfaces import SolveInfo, Solver
 
+from . import amg_compiled
+
 __all__ = [
     "PyAMGCG",
     "PyAMGSA",
@@ -700,6 +702,10 @@ class _AMGSolver(_BaseSolver):
         self._rng_at_build = None
         #: hierarchies built so far (setup, adaptive rule, failed solves)
         self.n_builds = 0
+        self._compiled: amg_compiled.CompiledCycle | None = None
+        #: why the current hierarchy runs on pyamg's path and not the compiled one
+        #: (None when it runs compiled, or before the first build)
+        self.engine_fallback: str | None = None
 
     def _build(self, A: sp.csr_matrix) -> pyamg.multilevel.MultilevelSolver:
         raise NotImplementedError
@@ -724,9 +730,42 @@ class _AMGSolver(_BaseSolver):
         self._ml_matrix = A0 if self._ml_exact else None
         self._ml_B = self._want_B
         self._M = _preconditioner(self._ml, self.cycle)
+        self._compiled = self._compile(self._ml)
         self._base_rate = None
         self._stale = False
         self.n_builds += 1
+
+    def _compile(self, ml: pyamg.multilevel.MultilevelSolver
+                 ) -> amg_compiled.CompiledCycle | None:
+        """The compiled cycle of a new hierarchy, or None (pyamg's path; the reason in
+        ``engine_fallback``)."""
+        engine = getattr(self, "engine", "pyamg")
+        if amg_compiled.resolve_engine(engine) != "numba":
+            self.engine_fallback = f"engine {engine!r}"
+            return None
+        if getattr(self, "accel", "cg") != "cg":
+            self.engine_fallback = f"accel {self.accel!r} (the compiled path runs CG)"
+            return None
+        why = amg_compiled.unsupported(ml, self.cycle)
+        self.engine_fallback = why
+        return None if why is not None else amg_compiled.CompiledCycle(ml, self.cycle)
+
+    @property
+    def engine_used(self) -> str:
+        """What runs the solves of the current hierarchy: ``numba`` or ``pyamg``."""
+        return "numba" if self._compiled is not None else "pyamg"
+
+    def _cg(self, A, b, x0, rtol, maxiter, proj):
+        """CG preconditioned by the cycle: the compiled solve where the hierarchy has
+        one, else SciPy's cg with the cycle as a LinearOperator (the same bits)."""
+        if self._compiled is not None:
+            from sphlab import pairloops
+
+            return self._compiled.cg(A, b, x0, rtol, maxiter,
+                                     None if proj is None else proj.unit,
+                                     threads=pairloops.threads())
+        M = _project_operator(self._M, proj, A.shape[0])
+        return _krylov("cg", A, b, x0, rtol, maxiter, M)
 
     def setup_matrix(self) -> sp.csr_matrix | None:
         """The finest matrix of the hierarchy (A without its explicit zeros, from which
@@ -929,7 +968,9 @@ class PyAMGRugeStuben(_AMGSolver):
                  rebuild_every: int = 1,
                  rebuild_growth: float = 1.5, theta: float = 0.25,
                  sweep: str = "symmetric", max_coarse: int = 10, cycle: str = "V",
-                 hierarchy_drop: float = 0.0, second_pass: bool = True) -> None:
+                 hierarchy_drop: float = 0.0, second_pass: bool = True,
+                 engine: str = "auto") -> None:
+        amg_compiled.resolve_engine(engine)
         if accel not in self._ACCELS:
             raise ValueError(f"accel must be one of {self._ACCELS}, got {accel!r}")
         super().__init__(rtol=rtol, maxiter=maxiter)
@@ -947,6 +988,7 @@ class PyAMGRugeStuben(_AMGSolver):
         if not isinstance(second_pass, bool):
             raise ValueError(f"second_pass must be true or false, got {second_pass!r}")
         self.second_pass = second_pass
+        self.engine = engine
 
     def _build(self, A: sp.csr_matrix) -> pyamg.multilevel.MultilevelSolver:
         pre, post = _smoothers("gauss_seidel", self.sweep)
@@ -959,6 +1001,8 @@ class PyAMGRugeStuben(_AMGSolver):
     def _run(self, A, b, x0, rtol, maxiter, proj):
         if self.accel is None:
             return self._standalone(A, b, x0, rtol, maxiter, proj)
+        if self.accel == "cg":
+            return self._cg(A, b, x0, rtol, maxiter, proj)
         M = _project_operator(self._M, proj, A.shape[0])
         return _krylov(self.accel, A, b, x0, rtol, maxiter, M)
 

@@ -1,0 +1,545 @@
+"""The AMG-preconditioned conjugate gradients of ``pyamg_rs`` as one compiled call
+(optional: numba, ``pip install 'sphlab[fast]'``).
+
+:class:`CompiledCycle` takes the arrays of a pyamg hierarchy (every level's A, P and R
+in CSR, the smoothers' sweeps, the dense pseudo-inverse that pyamg's ``pinv`` coarse
+solver holds) and runs, in one call of compiled code per solve, SciPy's preconditioned
+CG (``scipy.sparse.linalg.cg``) with the multigrid cycle of
+``plugins.solvers._preconditioner`` as its preconditioner, wrapped as ``P M P`` when a
+null space is given. No Python runs per level or per iteration.
+
+Same bits: every operation is the one the Python path does, in the same order, without
+fast-math (no reassociation, no fused multiply-add):
+
+* Gauss-Seidel as pyamg's ``amg_core.gauss_seidel`` (rows in pyamg's order, forward
+  ``0 .. n-1``, backward ``n-1 .. 0``; a row's off-diagonal sum in storage order from 0,
+  ``x_i = (b_i - sum) / a_ii`` where ``a_ii != 0``). A sweep that starts from x = 0
+  (the first visit of a level) skips the entries that meet a zero of x (for a forward
+  sweep the columns above the diagonal, in rows stored with sorted columns): they add
+  exact zeros, so the sums are the same bits, at half the reads.
+* Matrix-vector products as SciPy's ``csr_matvec`` (a row's sum from 0 in storage order)
+  or ``csc_matvec`` for a CSC R or P; ``b - A x``, ``x + P e`` as NumPy does them.
+* The coarse solve ``np.dot(Pinv, b)`` and every dot product through the same BLAS
+  (numba calls SciPy's BLAS, NumPy its own copy of OpenBLAS; on this machine both give
+  the same bits, tested), norms as ``sqrt(r . r)`` as ``np.linalg.norm``.
+* CG's recurrences as ``scipy.sparse.linalg.cg``: the same test ``||r|| < rtol ||b||``
+  before each preconditioner application, the same updates, the same iteration count.
+
+So the cycle's output and the CG iterates equal the pyamg/SciPy path's to the bit
+(tests/test_amg_compiled.py); where a BLAS differs they would differ by round-off.
+
+Supported: V- and W-cycles, pyamg's ``gauss_seidel`` smoother (forward, backward or
+symmetric sweeps, any number of iterations, omega 1; also what ``block_gauss_seidel``
+is on a CSR level), CSR levels (R and P CSR or CSC), the ``pinv`` coarse solver.
+:func:`unsupported` names what a hierarchy has outside that (F- and AMLI-cycles, BSR
+levels, other smoothers or coarse solvers); the solver then keeps pyamg's path.
+
+``threads > 1`` (``numerics.threads``) runs CG's products with the finest matrix and
+the fine-level residual in parallel over rows (each row's sum the same operations:
+results identical on any thread count); Gauss-Seidel and the rest stay serial.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+try:  # pragma: no cover - depends on the environment
+    import numba
+    from numba import njit, prange
+    from numba.typed import List
+except ImportError:  # pragma: no cover
+    numba = None
+
+#: the ``engine`` values a solver takes
+ENGINES = ("auto", "pyamg", "numba")
+#: cycles the compiled path runs (CG takes only the symmetric ones)
+CYCLES = ("V", "W")
+#: below this many rows the parallel products are not worth a fork and join
+PARALLEL_MIN_ROWS = 20000
+
+_OP_DOWN, _OP_COARSE, _OP_UP = 0, 1, 2
+
+
+def available() -> bool:
+    """Whether numba is installed."""
+    return numba is not None
+
+
+def resolve_engine(engine: str) -> str:
+    """The engine ``auto`` / ``pyamg`` / ``numba`` stands for here (``auto``: numba when
+    installed). ValueError for another value, or for ``numba`` without numba."""
+    if engine not in ENGINES:
+        raise ValueError(f"engine {engine!r}; accepted: {', '.join(map(repr, ENGINES))}")
+    if engine == "numba" and not available():
+        raise ValueError("engine 'numba': numba is not installed (pip install "
+                         "'sphlab[fast]'); accepted here: 'auto', 'pyamg'")
+    if engine == "auto":
+        return "numba" if available() else "pyamg"
+    return engine
+
+
+def _sweeps(smoother: Any) -> list[int] | str:
+    """The sweep directions (+1 forward, -1 backward) of a pyamg smoother, or why the
+    compiled cycle cannot apply it."""
+    from pyamg.relaxation import relaxation
+
+    func = getattr(smoother, "func", None)
+    kw = dict(getattr(smoother, "keywords", None) or {})
+    if func is not relaxation.gauss_seidel or getattr(smoother, "args", ()):
+        return f"smoother {getattr(smoother, '__name__', smoother)!r} (gauss_seidel only)"
+    if float(kw.pop("omega", 1.0)) != 1.0:
+        return "Gauss-Seidel with omega != 1 (SOR)"
+    iterations = int(kw.pop("iterations", 1))
+    sweep = kw.pop("sweep", "forward")
+    if kw:
+        return f"smoother keywords {sorted(kw)}"
+    one = {"forward": [1], "backward": [-1], "symmetric": [1, -1]}.get(sweep)
+    if one is None:
+        return f"sweep {sweep!r}"
+    return one * max(iterations, 0)
+
+
+def _csr_or_csc(M: Any) -> str | None:
+    if not sp.issparse(M) or M.format not in ("csr", "csc"):
+        return None
+    if M.dtype != np.float64:
+        return None
+    return M.format
+
+
+def unsupported(ml: Any, cycle: str) -> str | None:
+    """Why the compiled cycle cannot run hierarchy ``ml`` with ``cycle`` (None: it can)."""
+    if numba is None:
+        return "numba is not installed"
+    if str(cycle).upper() not in CYCLES:
+        return f"cycle {cycle!r} (the compiled path runs {', '.join(CYCLES)})"
+    levels = ml.levels
+    if len(levels) < 2:
+        return "a hierarchy of one level"
+    for k, lvl in enumerate(levels):
+        if _csr_or_csc(lvl.A) != "csr":
+            return f"level {k}: A is {getattr(lvl.A, 'format', type(lvl.A).__name__)} " \
+                   "(float64 CSR only)"
+        if k == len(levels) - 1:
+            break
+        for name in ("P", "R"):
+            if _csr_or_csc(getattr(lvl, name, None)) is None:
+                return f"level {k}: {name} is not a float64 CSR or CSC matrix"
+        for name in ("presmoother", "postsmoother"):
+            why = _sweeps(getattr(lvl, name, None))
+            if isinstance(why, str):
+                return f"level {k}: {why}"
+    if ml.coarse_solver.name() != repr("pinv"):
+        return f"coarse solver {ml.coarse_solver.name()} (pinv only)"
+    return None
+
+
+def _unsigned(a: np.ndarray) -> np.ndarray:
+    """An index array as unsigned integers of its width (a view: no copy). Compiled code
+    indexing with signed integers tests each index for a negative value (Python's
+    wrap-around); with unsigned ones it does not, and the loops run at the speed of
+    SciPy's own (half the time of the signed ones here)."""
+    a = np.ascontiguousarray(a)
+    if a.dtype == np.int32:
+        return a.view(np.uint32)
+    if a.dtype == np.int64:
+        return a.view(np.uint64)
+    if a.dtype in (np.uint32, np.uint64):
+        return a
+    return np.ascontiguousarray(a, dtype=np.int64).view(np.uint64)
+
+
+def _schedule(n_levels: int, cycle: str) -> np.ndarray:
+    """The cycle as a list of operations (op, level, x is zero), as the recursion of
+    ``_preconditioner`` visits them: DOWN l smooths level l and restricts its residual
+    (x of level l + 1 set to zero), COARSE solves the coarsest level, UP l interpolates
+    to level l and smooths."""
+    last = n_levels - 2
+    ops: list[tuple[int, int, int]] = []
+
+    def visit(lvl: int, zero: bool) -> None:
+        ops.append((_OP_DOWN, lvl, int(zero)))
+        if lvl == last:
+            ops.append((_OP_COARSE, lvl + 1, 1))
+        elif cycle == "V":
+            visit(lvl + 1, True)
+        else:  # W
+            visit(lvl + 1, True)
+            visit(lvl + 1, False)
+        ops.append((_OP_UP, lvl, 0))
+
+    visit(0, True)
+    return np.asarray(ops, dtype=np.int64)
+
+
+class CompiledCycle:
+    """A pyamg hierarchy's multigrid cycle, and CG preconditioned by it, compiled.
+
+    The arrays are the hierarchy's own (no copies, unless the levels mix int32 and int64
+    indices); build one after every hierarchy build (check :func:`unsupported` first)."""
+
+    def __init__(self, ml: Any, cycle: str = "V") -> None:
+        why = unsupported(ml, cycle)
+        if why is not None:
+            raise ValueError(f"the compiled cycle does not run this hierarchy: {why}")
+        self.cycle = str(cycle).upper()
+        levels = ml.levels
+        mats = [lvl.A for lvl in levels]
+        mats += [m for lvl in levels[:-1] for m in (lvl.P, lvl.R)]
+        wide = any(m.indices.dtype != np.int32 or m.indptr.dtype != np.int32 for m in mats)
+        itype = np.int64 if wide else np.int32
+
+        def idx(a: np.ndarray) -> np.ndarray:
+            return _unsigned(np.ascontiguousarray(a, dtype=itype))
+
+        def flt(a: np.ndarray) -> np.ndarray:
+            return np.ascontiguousarray(a, dtype=np.float64)
+
+        self.a_ptr, self.a_idx, self.a_val = List(), List(), List()
+        self.low, self.high = List(), List()
+        self.p_ptr, self.p_idx, self.p_val = List(), List(), List()
+        self.r_ptr, self.r_idx, self.r_val = List(), List(), List()
+        sizes = []
+        for lvl in levels:
+            A = lvl.A
+            self.a_ptr.append(idx(A.indptr))
+            self.a_idx.append(idx(A.indices))
+            self.a_val.append(flt(A.data))
+            low, high = _diagonal_positions(self.a_ptr[-1], self.a_idx[-1])
+            self.low.append(low)
+            self.high.append(high)
+            sizes.append(A.shape[0])
+        fmt = []
+        n_sweeps = 1
+        pre, post = [], []
+        for lvl in levels[:-1]:
+            for M, ptr, ind, val in ((lvl.P, self.p_ptr, self.p_idx, self.p_val),
+                                     (lvl.R, self.r_ptr, self.r_idx, self.r_val)):
+                ptr.append(idx(M.indptr))
+                ind.append(idx(M.indices))
+                val.append(flt(M.data))
+            fmt.append((int(lvl.P.format == "csc"), int(lvl.R.format == "csc")))
+            pre.append(_sweeps(lvl.presmoother))
+            post.append(_sweeps(lvl.postsmoother))
+            n_sweeps = max(n_sweeps, len(pre[-1]), len(post[-1]))
+        nl = len(levels) - 1
+        self.fmt = np.asarray(fmt, dtype=np.int64).reshape(nl, 2)
+        self.pre = np.zeros((nl, n_sweeps), dtype=np.int64)
+        self.post = np.zeros((nl, n_sweeps), dtype=np.int64)
+        for k in range(nl):
+            self.pre[k, :len(pre[k])] = pre[k]
+            self.post[k, :len(post[k])] = post[k]
+        self.sizes = np.asarray(sizes, dtype=np.int64)
+        self.offsets = np.concatenate([[0], np.cumsum(self.sizes)]).astype(np.int64)
+        # the pseudo-inverse pyamg's pinv coarse solver holds (computed on its first
+        # call, as the pyamg path would), in its own memory layout: np.dot of a C- and
+        # of an F-ordered matrix are different BLAS kernels
+        Ac = levels[-1].A
+        self.coarse_empty = Ac.nnz == 0
+        if self.coarse_empty:
+            self.pinv = np.zeros((Ac.shape[0], Ac.shape[0]))
+        else:
+            cs = ml.coarse_solver
+            if not hasattr(cs, "P"):
+                cs(Ac, np.zeros(Ac.shape[0]))
+            self.pinv = np.asarray(cs.P, dtype=np.float64)
+            if not (self.pinv.flags.c_contiguous or self.pinv.flags.f_contiguous):
+                raise ValueError("the coarse pseudo-inverse is not contiguous")
+        self.schedule = _schedule(len(levels), self.cycle)
+        self.n = int(sizes[0])
+
+    def _args(self) -> tuple:
+        return (self.a_ptr, self.a_idx, self.a_val, self.low, self.high, self.p_ptr, self.p_idx,
+                self.p_val, self.r_ptr, self.r_idx, self.r_val, self.fmt, self.pre,
+                self.post, self.pinv, self.coarse_empty, self.schedule, self.offsets)
+
+    def apply(self, b: np.ndarray) -> np.ndarray:
+        """One cycle from x = 0 for right-hand side b (what ``_preconditioner`` gives)."""
+        b = np.ascontiguousarray(np.ravel(b), dtype=np.float64)
+        if b.shape != (self.n,):
+            raise ValueError(f"b must have shape ({self.n},), got {b.shape}")
+        work = np.empty(3 * int(self.offsets[-1]))
+        x = np.empty(self.n)
+        _cycle(b, x, work, *self._args())
+        return x
+
+    def cg(self, A: sp.csr_matrix, b: np.ndarray, x0: np.ndarray, rtol: float,
+           maxiter: int, unit: np.ndarray | None = None,
+           threads: int = 1) -> tuple[np.ndarray, int, int]:
+        """``scipy.sparse.linalg.cg(A, b, x0, rtol=rtol, atol=0, maxiter=maxiter, M)`` with
+        M this cycle (``P M P``, P the projection orthogonal to ``unit``, when given):
+        (x, scipy's info, iterations)."""
+        n = A.shape[0]
+        b = np.ascontiguousarray(b, dtype=np.float64)
+        x0 = np.ascontiguousarray(x0, dtype=np.float64)
+        if unit is None:
+            u, project = np.zeros(0), False
+        else:
+            u, project = np.ascontiguousarray(unit, dtype=np.float64), True
+        parallel = threads > 1 and n >= PARALLEL_MIN_ROWS
+        x, info, its = _pcg(_unsigned(A.indptr), _unsigned(A.indices),
+                            np.ascontiguousarray(A.data, np.float64), b, x0, float(rtol),
+                            int(maxiter), u, project, parallel,
+                            *self._args())
+        return x, int(info), int(its)
+
+
+if numba is not None:
+    # error_model "numpy": a division by zero gives inf / nan, as NumPy's does
+    _jit = njit(cache=True, nogil=True, error_model="numpy")
+    _pjit = njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+
+    @_jit
+    def _diagonal_positions(ptr, idx):
+        """Per row the first entry whose column is >= the row (low) and > the row (high),
+        where every row's columns are sorted and unique (the diagonal, if stored, is
+        entry low and high = low + 1); empty arrays where one row's are not."""
+        n = ptr.shape[0] - 1
+        low = np.empty(n, dtype=ptr.dtype)
+        high = np.empty(n, dtype=ptr.dtype)
+        for i in range(n):
+            a = ptr[i]
+            e = ptr[i + 1]
+            lo = e
+            hi = e
+            for jj in range(a, e):
+                if jj > a and idx[jj] <= idx[jj - 1]:
+                    return np.empty(0, dtype=ptr.dtype), np.empty(0, dtype=ptr.dtype)
+                if lo == e and idx[jj] >= i:
+                    lo = jj
+                if hi == e and idx[jj] > i:
+                    hi = jj
+            low[i] = lo
+            high[i] = hi
+        return low, high
+
+    @_jit
+    def _gauss_seidel(ptr, idx, val, x, b, direction, zero, low, high):
+        """pyamg's amg_core.gauss_seidel, one sweep (direction +1 forward, -1 backward);
+        ``zero``: x is zero on entry, so the terms with the columns not yet swept are
+        exact zeros and are skipped (rows with sorted columns: ``low``, ``high``)."""
+        n = ptr.shape[0] - 1
+        fast = zero and low.shape[0] == n
+        if direction > 0:
+            i0, i1, step = 0, n, 1
+        else:
+            i0, i1, step = n - 1, -1, -1
+        for i in range(i0, i1, step):
+            rsum = 0.0
+            diag = 0.0
+            if fast:
+                lo = low[i]
+                hi = high[i]
+                if hi > lo:
+                    diag = val[lo]
+                if direction > 0:
+                    for jj in range(ptr[i], lo):
+                        rsum += val[jj] * x[idx[jj]]
+                else:
+                    for jj in range(hi, ptr[i + 1]):
+                        rsum += val[jj] * x[idx[jj]]
+            else:
+                for jj in range(ptr[i], ptr[i + 1]):
+                    j = idx[jj]
+                    if i == j:
+                        diag = val[jj]
+                    else:
+                        rsum += val[jj] * x[j]
+            if diag != 0.0:
+                x[i] = (b[i] - rsum) / diag
+
+    @_jit
+    def _residual(ptr, idx, val, x, b, r):
+        """r = b - A x as NumPy computes ``b - A @ x`` (csr_matvec, then the difference)."""
+        n = ptr.shape[0] - 1
+        for i in range(n):
+            s = 0.0
+            for jj in range(ptr[i], ptr[i + 1]):
+                s += val[jj] * x[idx[jj]]
+            r[i] = b[i] - s
+
+    @_pjit
+    def _residual_par(ptr, idx, val, x, b, r):
+        n = ptr.shape[0] - 1
+        for i in prange(n):
+            s = 0.0
+            for jj in range(ptr[i], ptr[i + 1]):
+                s += val[jj] * x[idx[jj]]
+            r[i] = b[i] - s
+
+    @_jit
+    def _matvec(ptr, idx, val, x, y):
+        """y = A x, SciPy's csr_matvec."""
+        n = ptr.shape[0] - 1
+        for i in range(n):
+            s = 0.0
+            for jj in range(ptr[i], ptr[i + 1]):
+                s += val[jj] * x[idx[jj]]
+            y[i] = s
+
+    @_pjit
+    def _matvec_par(ptr, idx, val, x, y):
+        n = ptr.shape[0] - 1
+        for i in prange(n):
+            s = 0.0
+            for jj in range(ptr[i], ptr[i + 1]):
+                s += val[jj] * x[idx[jj]]
+            y[i] = s
+
+    @_jit
+    def _csc_matvec(ptr, idx, val, x, y):
+        """y = A x for a CSC matrix, SciPy's csc_matvec (y from zero, columns in order)."""
+        y[:] = 0.0
+        for j in range(ptr.shape[0] - 1):
+            xj = x[j]
+            for ii in range(ptr[j], ptr[j + 1]):
+                y[idx[ii]] += val[ii] * xj
+
+    @_jit
+    def _restrict(ptr, idx, val, csc, r, out):
+        """out = R r (CSR or CSC R)."""
+        if csc:
+            _csc_matvec(ptr, idx, val, r, out)
+        else:
+            _matvec(ptr, idx, val, r, out)
+
+    @_jit
+    def _interpolate(ptr, idx, val, csc, e, x, tmp):
+        """x += P e as ``x += P @ e`` (the product first, then the sum)."""
+        n = x.shape[0]
+        if csc:
+            _csc_matvec(ptr, idx, val, e, tmp)
+            for i in range(n):
+                x[i] += tmp[i]
+        else:
+            for i in range(n):
+                s = 0.0
+                for jj in range(ptr[i], ptr[i + 1]):
+                    s += val[jj] * e[idx[jj]]
+                x[i] += s
+
+    @_jit
+    def _cycle(b, x_out, work, a_ptr, a_idx, a_val, low, high, p_ptr, p_idx, p_val, r_ptr,
+               r_idx, r_val, fmt, pre, post, pinv, coarse_empty, schedule, offsets,
+               parallel=False):
+        """One multigrid cycle from zero: x_out = M b. ``work`` holds per level x, b
+        and a residual (3 * sum of the level sizes); ``parallel``: the finest level's
+        residual in parallel over rows (the same bits)."""
+        total = offsets[-1]
+        xs = work[:total]
+        bs = work[total:2 * total]
+        rs = work[2 * total:]
+        n0 = offsets[1]
+        bs[:n0] = b
+        xs[:n0] = 0.0
+        for k in range(schedule.shape[0]):
+            op = schedule[k, 0]
+            lvl = schedule[k, 1]
+            lo = offsets[lvl]
+            hi = offsets[lvl + 1]
+            x = xs[lo:hi]
+            bl = bs[lo:hi]
+            if op == 0:  # DOWN: pre-smooth, restrict the residual, zero the coarse x
+                zero = schedule[k, 2] == 1
+                for s in range(pre.shape[1]):
+                    d = pre[lvl, s]
+                    if d == 0:
+                        break
+                    _gauss_seidel(a_ptr[lvl], a_idx[lvl], a_val[lvl], x, bl, d, zero,
+                                  low[lvl], high[lvl])
+                    zero = False
+                r = rs[lo:hi]
+                if parallel and lvl == 0:
+                    _residual_par(a_ptr[lvl], a_idx[lvl], a_val[lvl], x, bl, r)
+                else:
+                    _residual(a_ptr[lvl], a_idx[lvl], a_val[lvl], x, bl, r)
+                clo = hi
+                chi = offsets[lvl + 2]
+                _restrict(r_ptr[lvl], r_idx[lvl], r_val[lvl], fmt[lvl, 1] == 1, r,
+                          bs[clo:chi])
+                xs[clo:chi] = 0.0
+            elif op == 1:  # COARSE: the dense pseudo-inverse (np.dot: pyamg's BLAS call)
+                if coarse_empty:
+                    x[:] = 0.0
+                else:
+                    x[:] = np.dot(pinv, bl)
+            else:  # UP: interpolate the correction, post-smooth
+                clo = hi
+                chi = offsets[lvl + 2]
+                _interpolate(p_ptr[lvl], p_idx[lvl], p_val[lvl], fmt[lvl, 0] == 1,
+                             xs[clo:chi], x, rs[lo:hi])
+                for s in range(post.shape[1]):
+                    d = post[lvl, s]
+                    if d == 0:
+                        break
+                    _gauss_seidel(a_ptr[lvl], a_idx[lvl], a_val[lvl], x, bl, d, False,
+                                  low[lvl], high[lvl])
+        x_out[:] = xs[:n0]
+
+    @_jit
+    def _project(u, v, out):
+        """out = v - u (u . v), as ``v - unit * (unit @ v)``."""
+        c = np.dot(u, v)
+        for i in range(v.shape[0]):
+            out[i] = v[i] - u[i] * c
+
+    @_jit
+    def _pcg(Kp, Kj, Kx, b, x0, rtol, maxiter, u, project, parallel, a_ptr, a_idx,
+             a_val, low, high, p_ptr, p_idx, p_val, r_ptr, r_idx, r_val, fmt, pre, post, pinv,
+             coarse_empty, schedule, offsets):
+        """scipy.sparse.linalg.cg (atol 0) with M = the cycle, P M P with a null space:
+        (x, info, iterations); the same operations in the same order."""
+        n = b.shape[0]
+        x = x0.copy()
+        bnrm2 = np.sqrt(np.dot(b, b))
+        if bnrm2 == 0.0:
+            return b.copy(), 0, 0
+        atol = max(0.0, rtol * bnrm2)
+        r = np.empty(n)
+        q = np.empty(n)
+        z = np.empty(n)
+        t = np.empty(n)
+        p = np.empty(n)
+        work = np.empty(3 * offsets[-1])
+        if np.any(x):
+            if parallel:
+                _residual_par(Kp, Kj, Kx, x, b, r)
+            else:
+                _residual(Kp, Kj, Kx, x, b, r)
+        else:
+            r[:] = b
+        rho_prev = 0.0
+        for it in range(maxiter):
+            if np.sqrt(np.dot(r, r)) < atol:
+                return x, 0, it
+            if project:
+                _project(u, r, t)
+                _cycle(t, z, work, a_ptr, a_idx, a_val, low, high, p_ptr, p_idx, p_val, r_ptr,
+                       r_idx, r_val, fmt, pre, post, pinv, coarse_empty, schedule, offsets,
+                       parallel)
+                _project(u, z, t)
+                z[:] = t
+            else:
+                _cycle(r, z, work, a_ptr, a_idx, a_val, low, high, p_ptr, p_idx, p_val, r_ptr,
+                       r_idx, r_val, fmt, pre, post, pinv, coarse_empty, schedule, offsets,
+                       parallel)
+            rho_cur = np.dot(r, z)
+            if it > 0:
+                beta = rho_cur / rho_prev
+                for i in range(n):  # p *= beta; p += z
+                    p[i] = p[i] * beta + z[i]
+            else:
+                p[:] = z
+            if parallel:
+                _matvec_par(Kp, Kj, Kx, p, q)
+            else:
+                _matvec(Kp, Kj, Kx, p, q)
+            alpha = rho_cur / np.dot(p, q)
+            for i in range(n):  # x += alpha * p; r -= alpha * q
+                x[i] = x[i] + alpha * p[i]
+                r[i] = r[i] - alpha * q[i]
+            rho_prev = rho_cur
+        return x, maxiter, maxiter
