@@ -103,11 +103,13 @@ def _sweeps(smoother: Any) -> list[int] | str:
 
 
 def _csr_or_csc(M: Any) -> str | None:
-    if not sp.issparse(M) or M.format not in ("csr", "csc"):
+    """``csr`` / ``csc`` for a float64 matrix of that format, ``bsr`` for one of 1 x 1
+    blocks (the layout of CSR; smoothed aggregation builds these), else None."""
+    if not sp.issparse(M) or M.dtype != np.float64:
         return None
-    if M.dtype != np.float64:
-        return None
-    return M.format
+    if M.format == "bsr":
+        return "bsr" if tuple(M.blocksize) == (1, 1) else None
+    return M.format if M.format in ("csr", "csc") else None
 
 
 def unsupported(ml: Any, cycle: str) -> str | None:
@@ -120,14 +122,15 @@ def unsupported(ml: Any, cycle: str) -> str | None:
     if len(levels) < 2:
         return "a hierarchy of one level"
     for k, lvl in enumerate(levels):
-        if _csr_or_csc(lvl.A) != "csr":
+        if _csr_or_csc(lvl.A) not in ("csr", "bsr"):
             return f"level {k}: A is {getattr(lvl.A, 'format', type(lvl.A).__name__)} " \
-                   "(float64 CSR only)"
+                   "(float64 CSR, or BSR of 1 x 1 blocks, only)"
         if k == len(levels) - 1:
             break
         for name in ("P", "R"):
             if _csr_or_csc(getattr(lvl, name, None)) is None:
-                return f"level {k}: {name} is not a float64 CSR or CSC matrix"
+                return (f"level {k}: {name} is not a float64 CSR or CSC matrix (or BSR of "
+                        "1 x 1 blocks)")
         for name in ("presmoother", "postsmoother"):
             why = _sweeps(getattr(lvl, name, None))
             if isinstance(why, str):
@@ -196,7 +199,7 @@ class CompiledCycle:
             return _unsigned(np.ascontiguousarray(a, dtype=itype))
 
         def flt(a: np.ndarray) -> np.ndarray:
-            return np.ascontiguousarray(a, dtype=np.float64)
+            return np.ascontiguousarray(a, dtype=np.float64).reshape(-1)  # BSR: (nnz, 1, 1)
 
         self.a_ptr, self.a_idx, self.a_val = List(), List(), List()
         self.low, self.high = List(), List()
@@ -221,12 +224,13 @@ class CompiledCycle:
                 ptr.append(idx(M.indptr))
                 ind.append(idx(M.indices))
                 val.append(flt(M.data))
-            fmt.append((int(lvl.P.format == "csc"), int(lvl.R.format == "csc")))
+            fmt.append((int(lvl.P.format == "csc"), int(lvl.R.format == "csc"),
+                        int(lvl.A.format == "bsr")))
             pre.append(_sweeps(lvl.presmoother))
             post.append(_sweeps(lvl.postsmoother))
             n_sweeps = max(n_sweeps, len(pre[-1]), len(post[-1]))
         nl = len(levels) - 1
-        self.fmt = np.asarray(fmt, dtype=np.int64).reshape(nl, 2)
+        self.fmt = np.asarray(fmt, dtype=np.int64).reshape(nl, 3)
         self.pre = np.zeros((nl, n_sweeps), dtype=np.int64)
         self.post = np.zeros((nl, n_sweeps), dtype=np.int64)
         for k in range(nl):
@@ -317,8 +321,11 @@ if numba is not None:
         return low, high
 
     @_jit
-    def _gauss_seidel(ptr, idx, val, x, b, direction, zero, low, high):
-        """pyamg's amg_core.gauss_seidel, one sweep (direction +1 forward, -1 backward);
+    def _gauss_seidel(ptr, idx, val, x, b, direction, zero, low, high, bsr):
+        """pyamg's amg_core.gauss_seidel, one sweep (direction +1 forward, -1 backward):
+        ``x_i = (b_i - sum) / a_ii``, the off-diagonal sum from 0 in storage order; with
+        ``bsr`` (a BSR matrix of 1 x 1 blocks) its amg_core.bsr_gauss_seidel, which
+        subtracts the terms from b_i one by one, ``x_i = (b_i - t_1 - t_2 ...) / a_ii``.
         ``zero``: x is zero on entry, so the terms with the columns not yet swept are
         exact zeros and are skipped (rows with sorted columns: ``low``, ``high``)."""
         n = ptr.shape[0] - 1
@@ -328,7 +335,7 @@ if numba is not None:
         else:
             i0, i1, step = n - 1, -1, -1
         for i in range(i0, i1, step):
-            rsum = 0.0
+            rsum = b[i] if bsr else 0.0
             diag = 0.0
             if fast:
                 lo = low[i]
@@ -336,11 +343,24 @@ if numba is not None:
                 if hi > lo:
                     diag = val[lo]
                 if direction > 0:
-                    for jj in range(ptr[i], lo):
-                        rsum += val[jj] * x[idx[jj]]
+                    a = ptr[i]
+                    e = lo
                 else:
-                    for jj in range(hi, ptr[i + 1]):
+                    a = hi
+                    e = ptr[i + 1]
+                if bsr:
+                    for jj in range(a, e):
+                        rsum -= val[jj] * x[idx[jj]]
+                else:
+                    for jj in range(a, e):
                         rsum += val[jj] * x[idx[jj]]
+            elif bsr:
+                for jj in range(ptr[i], ptr[i + 1]):
+                    j = idx[jj]
+                    if i == j:
+                        diag = val[jj]
+                    else:
+                        rsum -= val[jj] * x[j]
             else:
                 for jj in range(ptr[i], ptr[i + 1]):
                     j = idx[jj]
@@ -349,7 +369,7 @@ if numba is not None:
                     else:
                         rsum += val[jj] * x[j]
             if diag != 0.0:
-                x[i] = (b[i] - rsum) / diag
+                x[i] = rsum / diag if bsr else (b[i] - rsum) / diag
 
     @_jit
     def _residual(ptr, idx, val, x, b, r):
@@ -449,7 +469,7 @@ if numba is not None:
                     if d == 0:
                         break
                     _gauss_seidel(a_ptr[lvl], a_idx[lvl], a_val[lvl], x, bl, d, zero,
-                                  low[lvl], high[lvl])
+                                  low[lvl], high[lvl], fmt[lvl, 2] == 1)
                     zero = False
                 r = rs[lo:hi]
                 if parallel and lvl == 0:
@@ -476,7 +496,7 @@ if numba is not None:
                     if d == 0:
                         break
                     _gauss_seidel(a_ptr[lvl], a_idx[lvl], a_val[lvl], x, bl, d, False,
-                                  low[lvl], high[lvl])
+                                  low[lvl], high[lvl], fmt[lvl, 2] == 1)
         x_out[:] = xs[:n0]
 
     @_jit

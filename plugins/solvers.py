@@ -743,8 +743,9 @@ class _AMGSolver(_BaseSolver):
         if amg_compiled.resolve_engine(engine) != "numba":
             self.engine_fallback = f"engine {engine!r}"
             return None
-        if getattr(self, "accel", "cg") != "cg":
-            self.engine_fallback = f"accel {self.accel!r} (the compiled path runs CG)"
+        accel = self.accel if hasattr(self, "accel") else getattr(self, "_cycle_accel", "cg")
+        if accel != "cg":
+            self.engine_fallback = f"accel {accel!r} (the compiled path runs CG)"
             return None
         why = amg_compiled.unsupported(ml, self.cycle)
         self.engine_fallback = why
@@ -898,8 +899,10 @@ class PyAMGCG(_AMGSolver):
                  rebuild_growth: float = 1.5,
                  strength: str = "symmetric", smoother: str = "block_gauss_seidel",
                  sweep: str = "symmetric", max_coarse: int = 10, cycle: str = "V",
-                 hierarchy_drop: float = 0.0) -> None:
+                 hierarchy_drop: float = 0.0, engine: str = "auto") -> None:
+        amg_compiled.resolve_engine(engine)
         super().__init__(rtol=rtol, maxiter=maxiter)
+        self.engine = engine
         self.hierarchy_drop = _check_drop(hierarchy_drop)
         self.rebuild_every = rebuild_every
         if rebuild_growth < 0:
@@ -923,8 +926,7 @@ class PyAMGCG(_AMGSolver):
             coarse_solver=_coarse_solver(A))
 
     def _run(self, A, b, x0, rtol, maxiter, proj):
-        M = _project_operator(self._M, proj, A.shape[0])
-        return _krylov("cg", A, b, x0, rtol, maxiter, M)
+        return self._cg(A, b, x0, rtol, maxiter, proj)
 
 
 class PyAMGSA(PyAMGCG):
