@@ -5,6 +5,7 @@
     python benchmarks/step_cost.py --part compare   # only the 14,273-particle comparison
     python benchmarks/step_cost.py --part fast_flows                 # issue 15's two runs
     python benchmarks/step_cost.py --part fast_flows --threads 1 --skins 0.2,0.3,0.45,0.6
+    python benchmarks/step_cost.py --part fast_flows --threads 1 --engines pyamg,numba
 
 Part ``compare``: the vortex spin-down at 14,273 particles (lattice placement, cubic
 spline, h/dx 1.3, cleary_monaghan, rtol 1e-8, no-slip ghost walls, dt 0.001): the sphlab
@@ -34,7 +35,8 @@ Part ``fast_flows`` (issue 15): the two runs as a user runs them, through
 particles.n=14273`` (Poisson-disk start) and ``configs/reference/taylor_green.yaml --set
 particles.n=14400 --set time.dt=8.68e-4`` (U = 1, CFL 0.1), for each thread count
 (``numerics.threads``, ``--threads``) and Verlet skin (``--skins``, units of h), in
-blocks of steps taken in turn; 40 steps each after 5 of warm-up by default. Reported:
+blocks of steps taken in turn; 40 steps each after 5 of warm-up by default (``--engines
+pyamg,numba``: the solver's pyamg path and its compiled solve side by side). Reported:
 median and mean wall, median and mean CPU per step, the split (neighbours, operators,
 setup, solve, rest: the step less those, i.e. shifting, predictor, corrector, the
 initial guess; loop: the run loop between steps, checks and records), searches, CG
@@ -176,47 +178,52 @@ FAST_PHASES = (*PHASES, "loop")
 
 
 def fast_flows(threads: list[int], skins: list[float], steps: int, block: int,
-               warmup: int) -> dict:
+               warmup: int, engines: list[str] | None = None) -> dict:
     """Both runs of issue 15 through ``Simulation.run`` (the loop a user runs: checks,
     records) for every thread count and skin, in blocks of ``block`` steps taken in turn
     (machine noise hits every variant alike). Per step: wall and CPU time, the phases the
     step times (neighbours, operators, setup, solve, rest: the remainder of the step,
     e.g. shifting, predictor, corrector) and ``loop``, the run loop between two steps
-    (checks, records, snapshots)."""
+    (checks, records, snapshots). ``engines``: the solver's ``engine`` values to run
+    side by side (``pyamg``: pyamg's cycle under SciPy's CG; ``numba``: the compiled
+    solve; None: the configs' own, ``auto``)."""
     from sphlab.config import load, parse_set
     from sphlab.simulation import Simulation
 
     sims, rows, marks_by = {}, {}, {}
     for run, (path, sets) in FAST_FLOWS.items():
-        for t in threads:
-            for skin in skins:
-                cfg = load(HERE.parent / path, parse_set([*sets, f"numerics.threads={t}"]))
-                sim = Simulation(cfg)
-                st = sim.stepper
-                if skin != st.num.neighbour_skin:
-                    st.num.neighbour_skin = skin
-                    st.plist.skin = skin * st.h
-                    st.plist.x_build = None  # search again with this skin
-                key = f"{run}/threads={t}/skin={skin:g}"
-                sims[key] = sim
-                rows[key] = []
-                orig = st.step
-                marks = marks_by[key] = {"exit": None}
+        for t, skin, engine in ((t, k, e) for t in threads for k in skins
+                                for e in (engines or [None])):
+            extra = [] if engine is None else [f"solver.engine={engine}"]
+            cfg = load(HERE.parent / path,
+                       parse_set([*sets, f"numerics.threads={t}", *extra]))
+            sim = Simulation(cfg)
+            st = sim.stepper
+            if skin != st.num.neighbour_skin:
+                st.num.neighbour_skin = skin
+                st.plist.skin = skin * st.h
+                st.plist.x_build = None  # search again with this skin
+            key = f"{run}/threads={t}/skin={skin:g}" + (
+                "" if engine is None else f"/engine={engine}")
+            sims[key] = sim
+            rows[key] = []
+            orig = st.step
+            marks = marks_by[key] = {"exit": None}
 
-                def step(state, orig=orig, rows=rows[key], marks=marks, st=st):
-                    w0, c0 = time.perf_counter(), time.process_time()
-                    loop = (None if marks["exit"] is None else
-                            (w0 - marks["exit"][0], c0 - marks["exit"][1]))
-                    nb = st.plist.n_builds
-                    rep = orig(state)
-                    w1, c1 = time.perf_counter(), time.process_time()
-                    marks["exit"] = (w1, c1)
-                    rows.append({"wall": w1 - w0, "cpu": c1 - c0, **_phases(rep),
-                                 "loop": loop, "searched": st.plist.n_builds > nb,
-                                 "its": rep.solver_iterations})
-                    return rep
+            def step(state, orig=orig, rows=rows[key], marks=marks, st=st):
+                w0, c0 = time.perf_counter(), time.process_time()
+                loop = (None if marks["exit"] is None else
+                        (w0 - marks["exit"][0], c0 - marks["exit"][1]))
+                nb = st.plist.n_builds
+                rep = orig(state)
+                w1, c1 = time.perf_counter(), time.process_time()
+                marks["exit"] = (w1, c1)
+                rows.append({"wall": w1 - w0, "cpu": c1 - c0, **_phases(rep),
+                             "loop": loop, "searched": st.plist.n_builds > nb,
+                             "its": rep.solver_iterations})
+                return rep
 
-                st.step = step
+            st.step = step
     load0 = os.getloadavg()
     done = 0
     while done < warmup + steps:
@@ -246,6 +253,7 @@ def fast_flows(threads: list[int], skins: list[float], steps: int, block: int,
             "threads": int(sims[key].stepper.threads),
             "search": sims[key].stepper.plist.search,
             "backend": sims[key].stepper.plist.backend,
+            "engine": getattr(sims[key].solver, "engine_used", "pyamg"),
             "n": int(sims[key].setup.n),
         }
     return res
@@ -300,6 +308,7 @@ def report_fast_flows(ff: dict, stem: str = "step_cost_fast_flows") -> None:
     ds["iterations"] = ("variant", [V[k]["iterations"] for k in names], {"units": "1"})
     ds["search"] = ("variant", [V[k]["search"] for k in names])
     ds["pair_backend"] = ("variant", [V[k]["backend"] for k in names])
+    ds["solver_engine"] = ("variant", [V[k].get("engine", "pyamg") for k in names])
     ds.attrs["numba_threads_available"] = _numba_threads()
     print(f"wrote {write_atomic(ds, RESULTS / f'{stem}.nc')}")
 
@@ -509,6 +518,12 @@ def main() -> None:
                     help="fast_flows: thread counts (numerics.threads), comma-separated")
     ap.add_argument("--skins", default="0.3",
                     help="fast_flows: Verlet skins in units of h, comma-separated")
+    ap.add_argument("--engines", default=None,
+                    help="fast_flows: the solver's engine values side by side, e.g. "
+                         "pyamg,numba (default: the configs' own, auto)")
+    ap.add_argument("--stem", default=None,
+                    help="fast_flows: the results file's name (default "
+                         "step_cost_fast_flows[_skins][_engines])")
     ap.add_argument("--block", type=int, default=5,
                     help="fast_flows: steps of one variant before the next one's")
     ap.add_argument("--quick", action="store_true")
@@ -533,8 +548,11 @@ def main() -> None:
         skins = [float(k) for k in a.skins.split(",")]
         report_fast_flows(fast_flows([int(t) for t in a.threads.split(",")], skins,
                                      a.repeats if a.repeats != 30 else 40, a.block,
-                                     a.warmup if a.warmup != 3 else 5),
-                          "step_cost_fast_flows" + ("_skins" if len(skins) > 1 else ""))
+                                     a.warmup if a.warmup != 3 else 5,
+                                     a.engines.split(",") if a.engines else None),
+                          a.stem or ("step_cost_fast_flows"
+                                     + ("_skins" if len(skins) > 1 else "")
+                                     + ("_engines" if a.engines else "")))
         return
     sizes = [int(s) for s in a.sizes.split(",")]
     repeats = a.repeats
