@@ -16,7 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from . import cell_list, pairloops
+from . import allocator, cell_list, pairloops
 from .interfaces import Kernel, Side
 
 SIDES = ("left", "right", "bottom", "top")
@@ -261,7 +261,6 @@ class PairView:
         self._block = s
         self.i = plist.b[s] if reverse else plist.a[s]
         self.j = plist.a[s] if reverse else plist.b[s]
-        self.r = plist.r[s]
         self.W = plist.W[s]
         self.F = plist.F[s]
         self.h = plist.h
@@ -272,6 +271,16 @@ class PairView:
     @property
     def n_fluid(self) -> int:
         return self._pl.n_fluid
+
+    @property
+    def r(self) -> np.ndarray:
+        """|r_ij| over the block: the pair list's when it has it, else computed here by
+        the same operations (a block's worth of memory, not the whole list's)."""
+        stored = self._pl._derived.get("r")
+        if stored is not None:
+            return stored[self._block]
+        dx, dy = self._pl.dx[self._block], self._pl.dy[self._block]
+        return np.sqrt(dx * dx + dy * dy)
 
     @property
     def src(self) -> np.ndarray:
@@ -301,7 +310,9 @@ class PairList:
     within r_c exactly (adding zeros is exact). ``skin = 0`` searches at every update.
 
     Per-step arrays over the candidates: dx, dy (r_ab = x_a - x_b), r2, r, W, F
-    (= W'(r)/r), gx, gy (grad_a W_ab), ``inside`` (r < r_c).
+    (= W'(r)/r), gx, gy (grad_a W_ab), ``inside`` (r < r_c). The compiled serial path
+    stores dx, dy, inside, W and F only; r2, r, gx and gy are then computed from them
+    when first read after an update (the same bits: the same operations).
 
     **Backends.** ``backend="numba"`` runs the geometry (built-in kernels) and the
     operators of ``sphlab.operators`` as compiled loops, one pass over the pairs each
@@ -321,6 +332,11 @@ class PairList:
     block_pairs: int = 2**15
     #: scratch buffers for :meth:`blockwise` (operators use slots 0, 1, 2)
     n_scratch: int = 3
+    #: from this many candidate pairs on, the cell list's pair indices (a, b, src_b) and
+    #: PPE slots are stored as 4-byte integers (8 below: numpy's gathers would convert
+    #: 4-byte indices at every call, which costs more than it saves on small lists); the
+    #: results are the same either way
+    compact_pairs: int = 2**21
     #: the compiled loops sum per particle in parallel (``gather``) from this many
     #: threads on; below, pair by pair (serially, faster on one thread: no transposed
     #: copies); both give the same sums to the bit
@@ -331,6 +347,7 @@ class PairList:
                  boundary=None, backend: str = "numpy", search: str = "auto") -> None:
         if skin < 0:
             raise ValueError(f"skin must be >= 0, got {skin}")
+        allocator.release_large_blocks()  # freed pair-sized arrays go back (10^6 particles)
         #: the density of each candidate pair across a fluid interface, set by the step
         #: (``numerics.interface_density: segment``), None otherwise
         self.rho_pair: np.ndarray | None = None
@@ -374,7 +391,7 @@ class PairList:
     #: attributes of one search, and of one update (released before the next search)
     _PER_BUILD = ("a", "b", "src_b", "_S_a", "_S_b", "indptr", "indices", "slot_a", "slot_b",
                   "slot_diag", "sign", "shift", "_dir", "_buffers", "gather_index")
-    _PER_STEP = ("x_all", "dx", "dy", "r2", "inside", "r", "W", "F", "gx", "gy")
+    _PER_STEP = ("x_all", "dx", "dy", "inside", "W", "F", "_derived")
 
     # ------------------------------------------------------------- search
     @property
@@ -436,6 +453,12 @@ class PairList:
             (self.indptr, self.indices, self.slot_a, self.slot_b,
              self.slot_diag) = cell_list.pattern(a, b, self.src_b, self.n_ff, n)
             self.n_nz = len(self.indices)
+            if len(a) >= self.compact_pairs and max(len(images.x), self.n_nz + 1) < 2**31:
+                # 4-byte pair indices and slots (12 bytes a pair less: 0.13 GiB at 10^6
+                # particles); the compiled loops read either kind alike
+                for k in ("a", "b", "src_b", "slot_a", "slot_b"):
+                    setattr(self, k, getattr(self, k).astype(np.int32))
+                del a, b
         else:
             self._search_kdtree(images, n, r_s)
             self._build_pattern(n)
@@ -542,15 +565,20 @@ class PairList:
         self.x_all = (xs, ys)
         blocks = self.blocks()
         if self.backend == "numba" and self._kernel_code >= 0:  # one compiled pass
-            values = self._geometry_buffers()
             self._parallel = self._use_parallel()
-            if not self._parallel:
-                pairloops.geometry(xs, ys, self.a, self.b, self.r_c**2, self.h,
-                                   self._kernel_code, self._kernel_sigma, *values)
-            else:  # pairs in parallel (the same), with the transposed copies
-                pairloops.geometry_p(xs, ys, self.a, self.b, self.r_c**2, self.h,
-                                     self._kernel_code, self._kernel_sigma, *values,
-                                     self.gather_index[4], *self._transposed_buffers())
+            if not self._parallel:  # the stored five; r^2, r, grad W when asked for
+                values = self._geometry_buffers(self._STORED)
+                pairloops.geometry_lean(xs, ys, self.a, self.b, self.r_c**2, self.h,
+                                        self._kernel_code, self._kernel_sigma, *values)
+                for k, v in zip(self._STORED, values, strict=True):
+                    setattr(self, k, v)
+                self._derived = {}
+                return rebuilt
+            # pairs in parallel (the same), with the transposed copies
+            values = self._geometry_buffers()
+            pairloops.geometry_p(xs, ys, self.a, self.b, self.r_c**2, self.h,
+                                 self._kernel_code, self._kernel_sigma, *values,
+                                 self.gather_index[4], *self._transposed_buffers())
         elif len(blocks) == 1:
             values = self._geometry(xs, ys, blocks[0])
         else:  # into the buffers of this search, block by block
@@ -559,7 +587,10 @@ class PairList:
                 for buf, v in zip(values, self._geometry(xs, ys, s), strict=True):
                     buf[s] = v
         for k, v in zip(self._GEOMETRY, values, strict=True):
-            setattr(self, k, v)
+            if k in self._STORED:
+                setattr(self, k, v)
+        self._derived = {k: v for k, v in zip(self._GEOMETRY, values, strict=True)
+                         if k in self._DERIVED}
         if not (self.backend == "numba" and self._kernel_code >= 0):
             self._parallel = self._use_parallel()
         if self._parallel and not (self.backend == "numba" and self._kernel_code >= 0):
@@ -569,6 +600,37 @@ class PairList:
         return rebuilt
 
     _GEOMETRY = ("dx", "dy", "r2", "inside", "r", "W", "F", "gx", "gy")
+    #: the geometry kept as arrays by every path; the compiled serial path stores only
+    #: these (33 bytes a pair instead of 65: 0.36 GiB less at 10^6 particles) and the
+    #: compiled loops recompute r^2 and grad W from them by the same operations
+    _STORED = ("dx", "dy", "inside", "W", "F")
+    #: products of the stored geometry, by the operations of the geometry pass (the
+    #: same bits): computed on first use after an update when not stored
+    _DERIVED = {"r2": lambda g, s: g.dx[s] * g.dx[s] + g.dy[s] * g.dy[s],
+                "r": lambda g, s: np.sqrt(g.r2[s]),
+                "gx": lambda g, s: g.dx[s] * g.F[s],
+                "gy": lambda g, s: g.dy[s] * g.F[s]}
+
+    def _derived_value(self, key: str) -> np.ndarray:
+        """r2, r, gx or gy of the last update: stored, or computed now into a buffer
+        kept until the next search (and kept for this update)."""
+        value = self._derived.get(key)
+        if value is None:
+            value = self.buffer(("derived", key))
+            expr = self._DERIVED[key]
+            for s in self.blocks():
+                value[s] = expr(self, s)
+            self._derived[key] = value
+        return value
+
+    r2 = property(lambda self: self._derived_value("r2"),
+                  doc="|r_ab|^2 of each candidate pair (length^2)")
+    r = property(lambda self: self._derived_value("r"),
+                 doc="|r_ab| of each candidate pair (length)")
+    gx = property(lambda self: self._derived_value("gx"),
+                  doc="x component of grad_a W_ab = F r_ab (1/length^3)")
+    gy = property(lambda self: self._derived_value("gy"),
+                  doc="y component of grad_a W_ab = F r_ab (1/length^3)")
 
     def _use_parallel(self) -> bool:
         """Whether this update's sums run per particle in parallel: the cell list's
@@ -598,10 +660,11 @@ class PairList:
             return None
         return (gi[0], gi[1], gi[2], gi[5], *self._transposed_buffers())
 
-    def _geometry_buffers(self) -> tuple[np.ndarray, ...]:
-        """The arrays of ``_GEOMETRY``, kept until the next search."""
+    def _geometry_buffers(self, keys: tuple[str, ...] | None = None
+                          ) -> tuple[np.ndarray, ...]:
+        """The arrays of ``keys`` (default ``_GEOMETRY``), kept until the next search."""
         return tuple(self.buffer(k, bool if k == "inside" else float)
-                     for k in self._GEOMETRY)
+                     for k in (self._GEOMETRY if keys is None else keys))
 
     def _geometry(self, xs: np.ndarray, ys: np.ndarray, s: slice) -> tuple:
         """The arrays of ``_GEOMETRY`` over the candidates ``s``."""
@@ -634,6 +697,15 @@ class PairList:
         if buf is None:
             buf = self._buffers[key] = np.empty(self.n_pairs, dtype=dtype)
         return buf
+
+    def release_scratch(self) -> None:
+        """Free the scratch buffers of :meth:`blockwise` (allocated again when next
+        used): for a pair-sized buffer that is needed once a step, such as the PPE
+        coefficients, while the solve needs the memory more."""
+        if self._buffers:
+            for key in [k for k in self._buffers if isinstance(k, tuple)
+                        and k[0] == "scratch"]:
+                del self._buffers[key]
 
     def blockwise(self, slot: int, expr, stop: int | None = None) -> np.ndarray:
         """``expr(s)`` over the candidates [0, stop), a float per pair.
@@ -731,6 +803,31 @@ class PairList:
         """The (n, n) CSR matrix of the pattern with these data (no copy)."""
         n = self.n_fluid
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(n, n), copy=False)
+
+    def pruned_matrix(self, data: np.ndarray) -> sp.csr_matrix:
+        """The (n, n) CSR matrix of the pattern with these data (``n_nz`` long, or one
+        more: the entry that takes what is dropped), without its zero entries (the
+        candidates beyond r_c, about a quarter of them with a skin of 0.3 h): what
+        ``eliminate_zeros`` gives, in arrays of the kept size. A product with it equals
+        one with the full pattern to the bit (the zeros add nothing), and an AMG
+        hierarchy is built from it without a copy. On the compiled path ``data`` (an
+        array that owns its memory) is compacted in place and shrunk, so no second copy
+        of the values exists at any time (0.2 GiB at 10^6 particles)."""
+        n = self.n_fluid
+        if self.backend == "numba" and data.flags.owndata and data.base is None:
+            kept = int(np.count_nonzero(data[:self.n_nz]))
+            ptr = np.empty(n + 1, dtype=self.indptr.dtype)
+            idx = np.empty(kept, dtype=self.indices.dtype)
+            pairloops.compact_csr(self.indptr, self.indices, data, ptr, idx)
+            data.resize(kept, refcheck=False)  # realloc: the tail's pages go back
+            return sp.csr_matrix((data, idx, ptr), shape=(n, n), copy=False)
+        data = data[:self.n_nz]
+        keep = data != 0.0
+        kept = np.zeros(len(data) + 1, dtype=np.int64)
+        np.cumsum(keep, out=kept[1:])
+        ptr = kept[self.indptr].astype(self.indptr.dtype)
+        return sp.csr_matrix((data[keep], self.indices[keep], ptr), shape=(n, n),
+                             copy=False)
 
     def directed(self) -> Pairs:
         """The directed :class:`Pairs` within r_c (fluid-fluid both ways, fluid-image

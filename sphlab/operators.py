@@ -121,14 +121,16 @@ def divergence_pairs(plist: PairList, v_xy: tuple[np.ndarray, np.ndarray],
     ``v_xy``: velocity components of every point; ``w`` the weight per fluid particle
     (m/rho or m); ``uniform``: w is the same for every particle.
     """
-    vx, vy, gx, gy = *v_xy, plist.gx, plist.gy
+    vx, vy = v_xy
     if plist.backend == "numba":
         gather = plist.gather
         if gather is not None:  # per particle, in parallel (the same to the bit)
-            return _nb.divergence_g(gather, plist.b, plist.src_b, gx, gy, vx, vy,
-                                    np.asarray(w, dtype=float), uniform, plist.n_fluid)
-        return _nb.divergence(plist.a, plist.b, plist.src_b, plist.n_ff, gx, gy, vx, vy,
-                              np.asarray(w, dtype=float), uniform, plist.n_fluid)
+            return _nb.divergence_g(gather, plist.b, plist.src_b, plist.gx, plist.gy, vx,
+                                    vy, np.asarray(w, dtype=float), uniform, plist.n_fluid)
+        return _nb.divergence(plist.a, plist.b, plist.src_b, plist.n_ff, plist.dx, plist.dy,
+                              plist.F, vx, vy, np.asarray(w, dtype=float), uniform,
+                              plist.n_fluid)
+    gx, gy = plist.gx, plist.gy
     d = plist.blockwise(0, lambda s: _difference(plist, vx, s) * gx[s]
                         + _difference(plist, vy, s) * gy[s])
     if uniform:
@@ -180,8 +182,9 @@ def _gradient_nb(plist: PairList, q_end: np.ndarray, q: np.ndarray, V: np.ndarra
                               np.asarray(V, dtype=float),
                               pair_weight if weighted else np.empty(0), weighted, uniform,
                               plist.n_fluid)
-    return _nb.gradient(plist.a, plist.b, q_end, plist.src_b, plist.n_ff, plist.gx,
-                        plist.gy, np.asarray(q, dtype=float), np.asarray(V, dtype=float),
+    return _nb.gradient(plist.a, plist.b, q_end, plist.src_b, plist.n_ff, plist.dx,
+                        plist.dy, plist.F, np.asarray(q, dtype=float),
+                        np.asarray(V, dtype=float),
                         pair_weight if weighted else np.empty(0), weighted, uniform,
                         plist.n_fluid)
 
@@ -222,8 +225,8 @@ def gradient_symmetric_pairs(plist: PairList, p: np.ndarray, m: np.ndarray,
                                         p_rho2, p_rho2_b,
                                         np.asarray(m, dtype=float), plist.n_fluid)
     if plist.backend == "numba":
-        return _nb.gradient_symmetric(a, plist.b, src_b, p_end, plist.n_ff, plist.gx,
-                                      plist.gy, p_rho2, p_rho2_b,
+        return _nb.gradient_symmetric(a, plist.b, src_b, p_end, plist.n_ff, plist.dx,
+                                      plist.dy, plist.F, p_rho2, p_rho2_b,
                                       np.asarray(m, dtype=float), plist.n_fluid)
     c = plist.blockwise(0, lambda s: np.take(p_rho2, a[s]) + np.take(p_rho2_b, p_end[s]))
     m_b, m_a = plist.at_b(m), plist.at_a_ff(m)
@@ -241,18 +244,20 @@ def morris_viscosity_pairs(plist: PairList, v_xy: tuple[np.ndarray, np.ndarray],
     """Morris et al. (1997) viscous acceleration (length/time^2), shape (N, 2):
     sum_j m_j (mu_i + mu_j) (r_ij . grad_W) v_ij / (rho_i rho_j (|r_ij|^2 + eta^2));
     m, rho, mu per fluid particle."""
-    r2, F = plist.r2, plist.F
+    F = plist.F
     if plist.backend == "numba":
         k0 = 2.0 * mu[0] * m[0] / rho[0] ** 2 if uniform else 0.0
         gather = plist.gather
         if gather is not None:
-            return _nb.morris_g(gather, plist.b, plist.src_b, F, r2,
+            return _nb.morris_g(gather, plist.b, plist.src_b, F, plist.r2,
                                 eta2, v_xy[0], v_xy[1],
                                 *(np.asarray(q, dtype=float) for q in (m, rho, mu)),
                                 uniform, k0, plist.n_fluid)
-        return _nb.morris(plist.a, plist.b, plist.src_b, plist.n_ff, F, r2, eta2,
+        return _nb.morris(plist.a, plist.b, plist.src_b, plist.n_ff, F, plist.dx, plist.dy,
+                          eta2,
                           v_xy[0], v_xy[1], *(np.asarray(q, dtype=float) for q in (m, rho, mu)),
                           uniform, k0, plist.n_fluid)
+    r2 = plist.r2
     out = np.empty((plist.n_fluid, 2))
     # f = (r_ij . grad_W) / (|r_ij|^2 + eta^2) times the pair's viscosity factor
     if uniform:
@@ -303,7 +308,9 @@ def assemble_ppe(plist: PairList, laplacian, m: np.ndarray, rho: np.ndarray,
     rho), on the reverse view of the fluid-fluid pairs, block by block when the plugin
     declares ``pairwise``. Images are folded onto their sources; a particle's own image
     drops out (p_i - p_i = 0). The diagonal is minus the sum of the row, so constants
-    are in the null space to rounding.
+    are in the null space to rounding. K holds no zero entries (``PairList.pruned_matrix``:
+    the skin's candidates beyond r_c are dropped), so its pattern changes from step to
+    step and a solver can keep K itself for its set-up.
     """
     n_ff, nnz = plist.n_ff, plist.n_nz
     m_all = plist.images.scalar(m)
@@ -325,22 +332,28 @@ def assemble_ppe(plist: PairList, laplacian, m: np.ndarray, rho: np.ndarray,
     c_f = coefficients(0, reverse=False)
     c_r = c_f[:n_ff] if symmetric_pairs else coefficients(2, reverse=True)
     gather = plist.gather if plist.backend == "numba" else None
-    if gather is not None:
-        gi = plist.gather_index
-        data = _nb.ppe_data_g(gather, gi[3], gi[6], plist.slot_a, plist.slot_diag,
-                              plist.indptr, c_f, c_r, w, nnz)
-        return plist.matrix(data), w
     if plist.backend == "numba":
-        data = _nb.ppe_data(a, b, n_ff, plist.slot_a, plist.slot_b, plist.slot_diag,
-                            plist.indptr, c_f, c_r, w, nnz)
-        return plist.matrix(data), w
+        data = np.zeros(nnz + 1)
+        if gather is not None:
+            gi = plist.gather_index
+            _nb.ppe_data_g(gather, gi[3], gi[6], plist.slot_a, plist.slot_diag,
+                           plist.indptr, c_f, c_r, w, data)
+        else:
+            _nb.ppe_data(a, b, n_ff, plist.slot_a, plist.slot_b, plist.slot_diag,
+                         plist.indptr, c_f, c_r, w, data)
+        # the coefficients' scratch (a pair-sized buffer when there are several blocks)
+        # goes before the matrix is compacted: at 10^6 particles the assembly then
+        # peaks at the full data and the kept columns only
+        del c_f, c_r
+        plist.release_scratch()
+        return plist.pruned_matrix(data), w
     data = np.bincount(plist.slot_a, minlength=nnz + 1,
                        weights=plist.blockwise(1, lambda s: -np.take(w, a[s]) * c_f[s]))
     data -= np.bincount(plist.slot_b, minlength=nnz + 1, weights=plist.blockwise(
         1, lambda s: np.take(w, b[s]) * c_r[s], stop=n_ff))
     data = data[:nnz]
     data[plist.slot_diag] = -np.add.reduceat(data, plist.indptr[:-1])
-    return plist.matrix(data), w
+    return plist.pruned_matrix(data), w
 
 
 def ppe_image_source(plist: PairList, laplacian, m: np.ndarray, rho: np.ndarray,

@@ -166,13 +166,28 @@ if numba is not None:
             gy[k] = ddy * f
 
     @_jit
-    def divergence(a, b, src_b, n_ff, gx, gy, vx, vy, w, uniform, n):
-        """sum_j w_j (v_j - v_i) . grad_W to both ends (w[0] times the sum if uniform)."""
+    def geometry_lean(xs, ys, a, b, r_c2, h, code, sigma, dx, dy, inside, W, F):
+        """dx, dy, inside, W and F of every candidate pair (r^2, r and grad W = F r_ab
+        are not stored: the loops below recompute them from dx, dy and F by the same
+        operations, to the same bits)."""
+        for k in range(a.shape[0]):
+            ddx, ddy, _, _, ins, w, f = _pair_geometry(xs, ys, a[k], b[k], r_c2, h, code,
+                                                       sigma)
+            dx[k] = ddx
+            dy[k] = ddy
+            inside[k] = ins
+            W[k] = w
+            F[k] = f
+
+    @_jit
+    def divergence(a, b, src_b, n_ff, dx, dy, F, vx, vy, w, uniform, n):
+        """sum_j w_j (v_j - v_i) . grad_W to both ends (w[0] times the sum if uniform);
+        grad_W = F r_ab from the pair's dx, dy and F (the serial loops below alike)."""
         out = np.zeros(n)
         for k in range(a.shape[0]):
             i = a[k]
             j = b[k]
-            d = (vx[j] - vx[i]) * gx[k] + (vy[j] - vy[i]) * gy[k]
+            d = (vx[j] - vx[i]) * (dx[k] * F[k]) + (vy[j] - vy[i]) * (dy[k] * F[k])
             if uniform:
                 out[i] += d
                 if k < n_ff:
@@ -186,18 +201,21 @@ if numba is not None:
         return out
 
     @_jit
-    def gradient(a, b, q_end, src_b, n_ff, gx, gy, q, V, pair_weight, weighted, uniform, n):
+    def gradient(a, b, q_end, src_b, n_ff, dx, dy, F, q, V, pair_weight, weighted, uniform,
+                 n):
         """sum_j V_j c_ij (q_j - q_i) grad_W to both ends, shape (n, 2); q at the b end is
         ``q[q_end[k]]`` (q_end = src_b for a per-particle q, b for a per-point one)."""
         out = np.zeros((n, 2))
         for k in range(a.shape[0]):
             i = a[k]
+            gxk = dx[k] * F[k]
+            gyk = dy[k] * F[k]
             dq = q[q_end[k]] - q[i]
             if weighted:
                 dq = dq * pair_weight[k]
             if uniform:
-                ex = dq * gx[k]
-                ey = dq * gy[k]
+                ex = dq * gxk
+                ey = dq * gyk
                 out[i, 0] += ex
                 out[i, 1] += ey
                 if k < n_ff:
@@ -205,47 +223,51 @@ if numba is not None:
                     out[b[k], 1] += ey
             else:
                 vb = V[src_b[k]] * dq
-                out[i, 0] += vb * gx[k]
-                out[i, 1] += vb * gy[k]
+                out[i, 0] += vb * gxk
+                out[i, 1] += vb * gyk
                 if k < n_ff:
                     va = V[i] * dq
-                    out[b[k], 0] += va * gx[k]
-                    out[b[k], 1] += va * gy[k]
+                    out[b[k], 0] += va * gxk
+                    out[b[k], 1] += va * gyk
         if uniform:
             out *= V[0]
         return out
 
     @_jit
-    def gradient_symmetric(a, b, src_b, p_end, n_ff, gx, gy, p_rho2, p_rho2_b, m, n):
+    def gradient_symmetric(a, b, src_b, p_end, n_ff, dx, dy, F, p_rho2, p_rho2_b, m, n):
         """sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) grad_W, shape (n, 2); p/rho^2 at the b
         end is ``p_rho2_b[p_end[k]]`` (p_end = src_b, or b for per-point values)."""
         out = np.zeros((n, 2))
         for k in range(a.shape[0]):
             i = a[k]
+            gxk = dx[k] * F[k]
+            gyk = dy[k] * F[k]
             c = p_rho2[i] + p_rho2_b[p_end[k]]
             cb = m[src_b[k]] * c
-            out[i, 0] += cb * gx[k]
-            out[i, 1] += cb * gy[k]
+            out[i, 0] += cb * gxk
+            out[i, 1] += cb * gyk
             if k < n_ff:
                 ca = -m[i] * c
-                out[b[k], 0] += ca * gx[k]
-                out[b[k], 1] += ca * gy[k]
+                out[b[k], 0] += ca * gxk
+                out[b[k], 1] += ca * gyk
         return out
 
     @_jit
-    def morris(a, b, src_b, n_ff, F, r2, eta2, vx, vy, m, rho, mu, uniform, k0, n):
-        """Morris et al. (1997) viscous acceleration, shape (n, 2)."""
+    def morris(a, b, src_b, n_ff, F, dx, dy, eta2, vx, vy, m, rho, mu, uniform, k0, n):
+        """Morris et al. (1997) viscous acceleration, shape (n, 2); r^2 from the pair's dx
+        and dy (as the geometry computes it)."""
         out = np.zeros((n, 2))
         for k in range(a.shape[0]):
             i = a[k]
             j = b[k]
+            r2k = dx[k] * dx[k] + dy[k] * dy[k]
             ux = -(vx[j] - vx[i])
             uy = -(vy[j] - vy[i])
-            d = r2[k] + eta2
+            d = r2k + eta2
             if d == 0.0:  # coincident with eta = 0: F r^2 = 0 (operators.r2_eta)
                 d = 1.0
             if uniform:
-                f = F[k] * r2[k] / d * k0
+                f = F[k] * r2k / d * k0
                 out[i, 0] += ux * f
                 out[i, 1] += uy * f
                 if k < n_ff:
@@ -253,7 +275,7 @@ if numba is not None:
                     out[j, 1] -= uy * f
             else:
                 s = src_b[k]
-                f = F[k] * r2[k] / d * ((mu[i] + mu[s]) / (rho[i] * rho[s]))
+                f = F[k] * r2k / d * ((mu[i] + mu[s]) / (rho[i] * rho[s]))
                 fb = m[s] * f
                 out[i, 0] += fb * ux
                 out[i, 1] += fb * uy
@@ -264,10 +286,9 @@ if numba is not None:
         return out
 
     @_jit
-    def ppe_data(a, b, n_ff, slot_a, slot_b, slot_diag, indptr, c_f, c_r, w, nnz):
+    def ppe_data(a, b, n_ff, slot_a, slot_b, slot_diag, indptr, c_f, c_r, w, data):
         """Data of K = -diag(w) L in the pair list's CSR pattern, diagonal minus the row
-        sum."""
-        data = np.zeros(nnz + 1)
+        sum, into ``data`` (zeros, nnz + 1 long: the last entry takes what is dropped)."""
         for k in range(a.shape[0]):
             data[slot_a[k]] += -w[a[k]] * c_f[k]
         for k in range(n_ff):
@@ -277,7 +298,24 @@ if numba is not None:
             for e in range(indptr[i], indptr[i + 1]):
                 s += data[e]
             data[slot_diag[i]] = -s
-        return data[:nnz]
+
+    @_jit
+    def compact_csr(indptr, indices, data, ptr, idx):
+        """Drop the zero entries (NaN is kept) of the CSR matrix (indptr, indices, data)
+        in place: the kept values move to the front of ``data`` in the same order, their
+        columns go to ``idx`` and the row starts to ``ptr``; returns how many are kept."""
+        n = indptr.shape[0] - 1
+        k = 0
+        for i in range(n):
+            ptr[i] = k
+            for e in range(indptr[i], indptr[i + 1]):
+                v = data[e]
+                if v != 0.0:
+                    idx[k] = indices[e]
+                    data[k] = v
+                    k += 1
+        ptr[n] = k
+        return k
 
     @_jit
     def density(a, b, src_b, n_ff, W, m, uniform, n):
@@ -317,7 +355,7 @@ if numba is not None:
         return vx, vy
 
     @_jit
-    def fickian(a, b, src_b, n_ff, W, gx, gy, V, W_dx, R, uniform, n):
+    def fickian(a, b, src_b, n_ff, W, dx, dy, F, V, W_dx, R, uniform, n):
         """Concentration gradient of Fickian shifting with n = 4 (sphlab.shifting):
         f = 1 + R (W / W_dx)^4, a gets V_b f grad_W, b gets -V_a f grad_W (V[0] times
         the sums of +-f grad_W if uniform)."""
@@ -327,9 +365,11 @@ if numba is not None:
             ratio = W[k] / W_dx
             sq = ratio * ratio
             f = 1.0 + R * (sq * sq)
+            gxk = dx[k] * F[k]
+            gyk = dy[k] * F[k]
             if uniform:
-                ex = f * gx[k]
-                ey = f * gy[k]
+                ex = f * gxk
+                ey = f * gyk
                 out[i, 0] += ex
                 out[i, 1] += ey
                 if k < n_ff:
@@ -337,12 +377,12 @@ if numba is not None:
                     out[b[k], 1] -= ey
             else:
                 vb = V[src_b[k]] * f
-                out[i, 0] += vb * gx[k]
-                out[i, 1] += vb * gy[k]
+                out[i, 0] += vb * gxk
+                out[i, 1] += vb * gyk
                 if k < n_ff:
                     va = -V[i] * f
-                    out[b[k], 0] += va * gx[k]
-                    out[b[k], 1] += va * gy[k]
+                    out[b[k], 0] += va * gxk
+                    out[b[k], 1] += va * gyk
         if uniform:
             out *= V[0]
         return out
@@ -586,11 +626,11 @@ if numba is not None:
         return out
 
     @_pjit
-    def ppe_data_g(gi, bk, slot_bT, slot_a, slot_diag, indptr, c_f, c_r, w, nnz):
+    def ppe_data_g(gi, bk, slot_bT, slot_a, slot_diag, indptr, c_f, c_r, w, data):
         """:func:`ppe_data` row by row: row i's slots are written only by i's pairs."""
         ff0, fi0, bptr = gi[0], gi[1], gi[2]
         n = indptr.shape[0] - 1
-        data = np.zeros(nnz + 1)
+        nnz = data.shape[0] - 1
         for i in prange(n):
             wi = w[i]
             for r in range(2):
@@ -606,4 +646,3 @@ if numba is not None:
             for e in range(indptr[i], indptr[i + 1]):
                 s += data[e]
             data[slot_diag[i]] = -s
-        return data[:nnz]

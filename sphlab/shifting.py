@@ -77,7 +77,7 @@ def fickian_displacement_pairs(plist, v: np.ndarray, dt: float, V: np.ndarray,
                                          bool(uniform), plist.n_fluid)
         else:
             grad_C = pairloops.fickian(plist.a, plist.b, plist.src_b, plist.n_ff, W,
-                                       plist.gx, plist.gy, V, W_dx, float(R),
+                                       plist.dx, plist.dy, plist.F, V, W_dx, float(R),
                                        bool(uniform), plist.n_fluid)
         return -D[:, None] * grad_C
 

@@ -700,7 +700,7 @@ class ISPHStepper:
         else:
             K, w = op.assemble_ppe(pl, self.laplacian, self.m, self.rho,
                                    symmetric_pairs=uni and self.laplacian.symmetric)
-            K_diag = K.data[pl.slot_diag]
+            K_diag = K.diagonal()
             l_img = None if c_img is None else op.ppe_image_source(
                 pl, self.laplacian, self.m, self.rho, c_img)
         f = -w * div_star / dt
