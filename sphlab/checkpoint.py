@@ -13,10 +13,18 @@ A checkpoint is one ``.npz`` file (NumPy arrays, no pickles) beside the run data
   shapes): the resumed steps are preconditioned exactly as the uninterrupted run's;
 - the plain attributes (numbers, strings, arrays, NumPy generators) of the scene, so
   stateful diagnostics continue; the RNG state of the simulation when it has one;
+- free surfaces and open sides (format version 2): the original index of each particle
+  still in the domain (``ids``: a run that has removed particles through an open side
+  is resumed by removing the same particles from the freshly built set-up, state and
+  stepper constants before the stepper's own state is put back), the series of removed /
+  surface / active particles, the probe records and the snapshots' ``free_surface``
+  flags. Version 1 files (no such records; never written after a removal) are read for
+  runs without free-surface detection, open sides or probes and refused, with the reason,
+  for the others;
 - the resolved configuration: a resume with a different configuration is refused,
   naming the differing keys (``checkpoint.*`` may differ: it changes no result);
-- a fingerprint of the initial particle set-up, so a scene that builds differently
-  (another library version) is refused too.
+- a fingerprint of the initial particle set-up (the set-up at t = 0, before any removal),
+  so a scene that builds differently (another library version) is refused too.
 
 A stepper, solver or scene can take over its own part by defining
 ``checkpoint_state() -> dict`` (values: JSON scalars, lists, NumPy arrays) and
@@ -45,7 +53,9 @@ from .output import FILE_MODE
 from .schema import SNAPSHOT_VARS
 
 FORMAT = "sphlab-checkpoint"
-VERSION = 1
+VERSION = 2
+#: versions this module reads (1: before the free-surface records, see :func:`restore`)
+READABLE = (1, 2)
 #: configuration keys that may differ between a checkpoint and its resume
 FREE_KEYS = ("checkpoint.",)
 
@@ -232,6 +242,30 @@ def setup_fingerprint(setup: Any) -> str:
     return h.hexdigest()
 
 
+def initial_fingerprint(sim: Any) -> str:
+    """The fingerprint of the simulation's set-up at t = 0: the one it remembered before
+    its first particle removal (``Simulation.initial_fingerprint``), else its set-up's."""
+    own = getattr(sim, "initial_fingerprint", None)
+    return own() if callable(own) else setup_fingerprint(sim.setup)
+
+
+def n_initial(sim: Any) -> int:
+    """Particles at t = 0 (the dataset's particle dimension; removals do not change it)."""
+    setup0 = getattr(sim, "setup0", None)
+    return len(setup0["m"]) if setup0 else int(sim.setup.n)
+
+
+def _snapshot_keys(sim: Any) -> list[str]:
+    """The per-particle snapshot variables: :data:`SNAPSHOT_VARS`, then the others the
+    snapshots hold (``free_surface`` with detection on), in the snapshots' order."""
+    keys = list(SNAPSHOT_VARS)
+    if sim.snapshots:
+        keys += [k for k in sim.snapshots[0] if k not in keys]
+    elif getattr(getattr(sim, "free_surface", None), "active", False):
+        keys.append("free_surface")
+    return keys
+
+
 def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
     if not isinstance(d, dict):
         return {prefix[:-1]: d}
@@ -307,10 +341,23 @@ def save(sim: Any, path: str | Path) -> Path:
     diag_keys = list(sim.diag_records)
     for i, k in enumerate(diag_keys):
         arrays[f"diag{i}"] = np.asarray(sim.diag_records[k], dtype=float)
-    n = sim.setup.n
-    for k in SNAPSHOT_VARS:
+    n0 = n_initial(sim)  # snapshots keep the particle dimension of t = 0
+    snap_keys = _snapshot_keys(sim)
+    for k in snap_keys:
         arrays[f"snap_{k}"] = (np.stack([snap[k] for snap in sim.snapshots])
-                               if sim.snapshots else np.zeros((0, n)))
+                               if sim.snapshots else np.zeros((0, n0)))
+    fs_keys = list(getattr(sim, "fs_records", {}))
+    for i, k in enumerate(fs_keys):
+        arrays[f"fs{i}"] = np.asarray(sim.fs_records[k], dtype=np.int64)
+    probes = getattr(sim, "probes", None)
+    n_probes = len(probes) if probes is not None else 0
+    for k in ("p", "u", "v") if n_probes else ():
+        rec = probes.records[k]
+        arrays[f"probe_{k}"] = (np.stack(rec) if rec else np.zeros((0, n_probes)))
+    arrays["ids"] = np.asarray(getattr(sim, "ids", np.arange(sim.setup.n)), dtype=np.int64)
+    surface = getattr(s, "surface", None)
+    if isinstance(surface, np.ndarray):
+        arrays["state_surface"] = surface
     arrays["snap_times"] = np.asarray(sim.snap_times, dtype=float)
     arrays["snap_flags"] = np.asarray(sim.snap_flags, dtype=np.int8)
     A = sim.solver_setup_matrix()
@@ -328,7 +375,9 @@ def save(sim: Any, path: str | Path) -> Path:
         "format": FORMAT, "version": VERSION,
         "global_rng": rng_now, "solver_setup_rng": rng_setup,
         "config": sim.cfg.model_dump(mode="json"),
-        "setup_fingerprint": setup_fingerprint(sim.setup),
+        "setup_fingerprint": initial_fingerprint(sim),
+        "n_initial": int(n0), "snapshot_vars": snap_keys, "fs_records": fs_keys,
+        "n_probes": int(n_probes),
         "step": int(s.step), "t": float(s.t),
         "records": rec_keys, "diagnostics": diag_keys,
         "unconverged": int(sim._unconverged), "next_snap": int(sim._next_snap),
@@ -360,9 +409,10 @@ def load(path: str | Path) -> dict[str, Any]:
                               f"{type(exc).__name__}: {exc}") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not an sphlab checkpoint")
-    if meta.get("version") != VERSION:
+    if meta.get("version") not in READABLE:
         raise CheckpointError(f"checkpoint {path} has format version {meta.get('version')}, "
-                              f"this sphlab reads version {VERSION}")
+                              f"this sphlab reads versions "
+                              f"{', '.join(map(str, READABLE))}")
     return {"meta": meta, "arrays": arrays, "path": path}
 
 
@@ -382,6 +432,24 @@ def load_latest(path: str | Path) -> tuple[dict[str, Any], Path]:
     raise CheckpointError("; ".join(problems))
 
 
+def _remove_as_checkpointed(sim: Any, ids: np.ndarray, n0: int) -> None:
+    """Remove from the freshly built simulation the particles the checkpointed run had
+    removed (all but ``ids``, the original indices of those still in the domain), as
+    :meth:`Simulation.remove_outflow` did: the set-up, the state and the stepper's
+    per-particle constants shrink together, before the stepper's own state (its pair list
+    rebuilt at the checkpointed positions, the warm-start history) is put back."""
+    from .free_surface import remove_particles
+
+    ids = np.asarray(ids, dtype=np.int64)
+    if ids.ndim != 1 or len(ids) > n0 or (len(ids) and (ids[0] < 0 or ids[-1] >= n0)) \
+            or np.any(np.diff(ids) <= 0):
+        raise ValueError(f"particle ids are not an increasing subset of range({n0})")
+    keep = np.zeros(n0, dtype=bool)
+    keep[ids] = True
+    remove_particles(sim.stepper, sim.state, sim.setup, keep)
+    sim.ids = ids.copy()
+
+
 def restore(sim: Any, data: dict[str, Any]) -> None:
     """Put a freshly built simulation into the checkpointed state."""
     import scipy.sparse as sp
@@ -392,12 +460,25 @@ def restore(sim: Any, data: dict[str, Any]) -> None:
     if diffs:
         raise CheckpointError(f"{where} was written with another configuration; refusing "
                               "to resume. Differing keys:\n  " + "\n  ".join(diffs))
-    if meta["setup_fingerprint"] != setup_fingerprint(sim.setup):
+    if meta["setup_fingerprint"] != initial_fingerprint(sim):
         raise CheckpointError(f"{where}: the scene now builds a different initial particle "
                               "set-up than the checkpointed run (another library version?); "
                               "refusing to resume")
+    version = int(meta.get("version", 1))
+    probes = getattr(sim, "probes", None)
+    if version < 2 and (getattr(sim, "fs_records", None) or (probes is not None
+                                                             and len(probes))):
+        raise CheckpointError(
+            f"{where} has format version {version}, which does not hold the free-surface "
+            "records (removed / surface particles, the snapshots' free_surface flags) nor "
+            "the probe records this run has; it cannot be resumed from it: run it again "
+            "from the start (this sphlab writes version 2)")
     try:
         s = sim.state
+        ids = arrays.get("ids")
+        n0 = n_initial(sim)
+        if ids is not None and len(ids) != n0:  # particles removed (they left the domain)
+            _remove_as_checkpointed(sim, ids, n0)
         s.x, s.v, s.p = (arrays["state_x"].copy(), arrays["state_v"].copy(),
                          arrays["state_p"].copy())
         s.t = float(arrays["state_t"])
@@ -408,8 +489,25 @@ def restore(sim: Any, data: dict[str, Any]) -> None:
         times = arrays["snap_times"]
         sim.snap_times = times.tolist()
         sim.snap_flags = arrays["snap_flags"].astype(int).tolist()
-        sim.snapshots = [{k: arrays[f"snap_{k}"][i].copy() for k in SNAPSHOT_VARS}
+        snap_keys = meta.get("snapshot_vars", list(SNAPSHOT_VARS))
+        sim.snapshots = [{k: arrays[f"snap_{k}"][i].copy() for k in snap_keys}
                          for i in range(len(times))]
+        if "state_surface" in arrays:
+            s.surface = arrays["state_surface"].copy()
+        if version >= 2:
+            fs_keys = meta["fs_records"]
+            if list(getattr(sim, "fs_records", {})) != fs_keys:
+                raise ValueError(f"free-surface records {fs_keys} in the checkpoint, "
+                                 f"{list(getattr(sim, 'fs_records', {}))} in the run")
+            sim.fs_records = {k: [int(v) for v in arrays[f"fs{i}"]]
+                              for i, k in enumerate(fs_keys)}
+            n_probes = len(probes) if probes is not None else 0
+            if int(meta["n_probes"]) != n_probes:
+                raise ValueError(f"{meta['n_probes']} probes in the checkpoint, "
+                                 f"{n_probes} in the run")
+            if n_probes:
+                probes.records = {k: list(arrays[f"probe_{k}"].copy())
+                                  for k in ("p", "u", "v")}
         sim._unconverged = int(meta["unconverged"])
         sim._next_snap = int(meta["next_snap"])
         sim._last_dt = float(meta["last_dt"])

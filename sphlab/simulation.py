@@ -209,6 +209,7 @@ class Simulation:
         #: particle still in the domain, the set-up at t = 0 (the dataset's particle
         #: dimension) and the series of removed / surface particles
         self.ids = np.arange(self.setup.n)
+        self._setup_fingerprint: str | None = None  # of the set-up at t = 0 (lazy)
         self.setup0 = {k: np.array(getattr(self.setup, k)) for k in ("m", "rho", "mu")}
         self.open_sides = [s for s, side in self.setup.sides.items() if side.kind == "open"]
         self.fs_records: dict[str, list] = (
@@ -382,9 +383,20 @@ class Simulation:
         if not gone.any():
             return None
         keep = ~gone
+        self.initial_fingerprint()  # of the set-up at t = 0, before it shrinks
         remove_particles(self.stepper, self.state, self.setup, keep)
         self.ids = self.ids[keep]
         return keep
+
+    def initial_fingerprint(self) -> str:
+        """sha256 of the particle set-up at t = 0 (:func:`sphlab.checkpoint.
+        setup_fingerprint`), taken before the first removal shrinks the set-up; a
+        checkpoint stores it and a resume compares it with a fresh build's."""
+        if self._setup_fingerprint is None:
+            from .checkpoint import setup_fingerprint
+
+            self._setup_fingerprint = setup_fingerprint(self.setup)
+        return self._setup_fingerprint
 
     def _trim_records(self) -> None:
         """After a hard stop in the middle of a record: equal lengths again."""
@@ -581,8 +593,8 @@ class Simulation:
     # ---------------------------------------------------------------- checkpoints
     def _checkpoint_due(self, last_wall: float) -> bool:
         ck = self.cfg.checkpoint
-        if self.checkpoint_path is None or len(self.ids) != len(self.setup0["m"]):
-            return False  # particles removed: not resumable (the count is fixed there)
+        if self.checkpoint_path is None:
+            return False
         if ck.every_steps and self.state.step % ck.every_steps == 0:
             return True
         return bool(ck.every_minutes) and time.monotonic() - last_wall >= 60 * ck.every_minutes
