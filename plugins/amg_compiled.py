@@ -329,7 +329,7 @@ if numba is not None:
         ``zero``: x is zero on entry, so the terms with the columns not yet swept are
         exact zeros and are skipped (rows with sorted columns: ``low``, ``high``)."""
         n = ptr.shape[0] - 1
-        fast = zero and low.shape[0] == n
+        ordered = low.shape[0] == n
         if direction > 0:
             i0, i1, step = 0, n, 1
         else:
@@ -337,22 +337,32 @@ if numba is not None:
         for i in range(i0, i1, step):
             rsum = b[i] if bsr else 0.0
             diag = 0.0
-            if fast:
+            if ordered:
+                # sorted columns: the entries below the diagonal, then those above it,
+                # in storage order (the diagonal, if stored, is entry lo); from x = 0
+                # only the swept side's
                 lo = low[i]
                 hi = high[i]
                 if hi > lo:
                     diag = val[lo]
-                if direction > 0:
-                    a = ptr[i]
-                    e = lo
-                else:
-                    a = hi
-                    e = ptr[i + 1]
+                a1 = ptr[i]
+                e1 = lo
+                a2 = hi
+                e2 = ptr[i + 1]
+                if zero:
+                    if direction > 0:
+                        a2 = e2
+                    else:
+                        a1 = e1
                 if bsr:
-                    for jj in range(a, e):
+                    for jj in range(a1, e1):
+                        rsum -= val[jj] * x[idx[jj]]
+                    for jj in range(a2, e2):
                         rsum -= val[jj] * x[idx[jj]]
                 else:
-                    for jj in range(a, e):
+                    for jj in range(a1, e1):
+                        rsum += val[jj] * x[idx[jj]]
+                    for jj in range(a2, e2):
                         rsum += val[jj] * x[idx[jj]]
             elif bsr:
                 for jj in range(ptr[i], ptr[i + 1]):

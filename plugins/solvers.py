@@ -25,6 +25,10 @@ the range of A, ``b <- b - n (n.b)/(n.n)`` (and the reported residual is relativ
 projected b), x0 is projected orthogonally to n, Krylov preconditioners are wrapped as
 ``P M P`` with ``P`` that projection, and the returned x is orthogonal to n.
 
+The AMG-CG solvers (``pyamg_rs``, ``pyamg_cg``) run CG and their cycle as one compiled
+call per solve when numba is installed (``engine``; ``plugins/amg_compiled.py``), with
+the same bits as pyamg's smoothers under SciPy's CG.
+
 When the true residual of a solution a Krylov method called converged is above rtol
 (the recursively updated residual drifted), the method is restarted from that x with the
 iterations left (residual replacement), so ``converged`` is always honest.
@@ -886,7 +890,10 @@ class PyAMGCG(_AMGSolver):
     per cent of a row, and dropping them (theta = 0.1) cut the solve time by about 40 %
     on the spin-down (CG still solves K itself; docs/performance.md). A solve
     that fails with a filtered hierarchy is redone with one of K itself. With a null
-    space, the hierarchy is built with ``B = nullspace``.
+    space, the hierarchy is built with ``B = nullspace``. ``engine`` (``auto``, ``pyamg``,
+    ``numba``) as for :class:`PyAMGRugeStuben` (the compiled path applies pyamg's
+    ``bsr_gauss_seidel`` on the hierarchy's 1 x 1-block BSR levels); :class:`PyAMGSA`'s
+    stand-alone cycles always run on pyamg.
     """
 
     description: ClassVar[str] = "CG preconditioned by a pyamg smoothed-aggregation V-cycle"
@@ -957,6 +964,17 @@ class PyAMGRugeStuben(_AMGSolver):
     classical interpolation is poor, and the iterations grew with N (from zero: 12 / 14 /
     17 at 4,000 / 16,000 / 64,000 spin-down particles; with the second pass 8 / 8 / 9, at
     an operator complexity of 1.55 against 1.23; docs/performance.md).
+
+    ``engine``: what runs CG and the cycle. ``"numba"``: one compiled call per solve
+    (``plugins/amg_compiled.py``: pyamg's Gauss-Seidel sweeps in pyamg's row order, the
+    V- or W-cycle, the coarse pseudo-inverse, SciPy's CG recurrences; the same bits as
+    the pyamg path, tested), about a quarter less time per CG iteration on the
+    spin-down's PPE; ``"pyamg"``: pyamg's smoothers under ``scipy.sparse.linalg.cg``;
+    ``"auto"`` (default): numba when it is installed. Where the compiled path does not
+    apply (``accel`` gmres, bicgstab or None, the F- and AMLI-cycles) the solver keeps
+    pyamg's path and says why in ``engine_fallback``; ``engine_used`` names the path of
+    the current hierarchy. With ``numerics.threads`` > 1 the products with the finest
+    matrix run in parallel over rows (same bits on any thread count).
     """
 
     description: ClassVar[str] = "CG preconditioned by a pyamg Ruge-Stuben (classical) V-cycle"
