@@ -160,35 +160,45 @@ def _preconditioner(ml: pyamg.multilevel.MultilevelSolver,
     cycle = str(cycle).upper()
     if cycle not in ("V", "W", "F") or len(ml.levels) < 2:
         return ml.aspreconditioner(cycle=cycle)
-    levels = ml.levels
-    last = len(levels) - 2
+    mv = _Cycle(ml, cycle)
+    return sla.LinearOperator(ml.levels[0].A.shape, matvec=mv, rmatvec=mv, dtype=np.float64)
 
-    def solve(lvl: int, x: np.ndarray, b: np.ndarray, kind: str) -> None:
+
+class _Cycle:
+    """The cycle of :func:`_preconditioner` (a class, not a recursive closure: a closure
+    that calls itself is a reference cycle, which kept a replaced hierarchy alive until
+    Python's cyclic collector ran: 0.4 GiB at 10^6 particles)."""
+
+    def __init__(self, ml: pyamg.multilevel.MultilevelSolver, cycle: str) -> None:
+        self.ml = ml
+        self.cycle = cycle
+        self.last = len(ml.levels) - 2
+
+    def solve(self, lvl: int, x: np.ndarray, b: np.ndarray, kind: str) -> None:
+        levels = self.ml.levels
         level = levels[lvl]
         A = level.A
         level.presmoother(A, x, b)
         coarse_b = level.R @ (b - A @ x)
         coarse_x = np.zeros_like(coarse_b)
-        if lvl == last:
-            coarse_x[:] = ml.coarse_solver(levels[-1].A, coarse_b)
+        if lvl == self.last:
+            coarse_x[:] = self.ml.coarse_solver(levels[-1].A, coarse_b)
         elif kind == "V":
-            solve(lvl + 1, coarse_x, coarse_b, "V")
+            self.solve(lvl + 1, coarse_x, coarse_b, "V")
         elif kind == "W":
-            solve(lvl + 1, coarse_x, coarse_b, "W")
-            solve(lvl + 1, coarse_x, coarse_b, "W")
+            self.solve(lvl + 1, coarse_x, coarse_b, "W")
+            self.solve(lvl + 1, coarse_x, coarse_b, "W")
         else:  # F
-            solve(lvl + 1, coarse_x, coarse_b, "F")
-            solve(lvl + 1, coarse_x, coarse_b, "V")
+            self.solve(lvl + 1, coarse_x, coarse_b, "F")
+            self.solve(lvl + 1, coarse_x, coarse_b, "V")
         x += level.P @ coarse_x
         level.postsmoother(A, x, b)
 
-    def mv(b: np.ndarray) -> np.ndarray:
+    def __call__(self, b: np.ndarray) -> np.ndarray:
         b = np.ravel(np.asarray(b, dtype=np.float64))
         x = np.zeros_like(b)
-        solve(0, x, b, cycle)
+        self.solve(0, x, b, self.cycle)
         return x
-
-    return sla.LinearOperator(levels[0].A.shape, matvec=mv, rmatvec=mv, dtype=np.float64)
 
 
 #: singular values of the coarsest matrix below this fraction of the finest matrix's largest
@@ -725,6 +735,8 @@ class _AMGSolver(_BaseSolver):
             np.random.set_state(self._rng_at_build)
         self._exact_next = False
         self._rng_at_build = np.random.get_state() if theta > 0 else None
+        # the old hierarchy goes before the new one is built (0.4 GiB at 10^6 particles)
+        self._ml = self._M = self._ml_matrix = self._compiled = None
         A0 = _filtered(A, theta) if theta > 0 else _pruned(A)
         self._ml = self._build(A0)
         self._ml_exact = theta <= 0  # the finest level is A itself (zeros aside)
