@@ -128,6 +128,11 @@ class ShiftingCfg(_Strict):
     interface: Literal["tangential", "free"] = Field(
         "free", description="two fluids: drop the shift's component normal to the "
         "interface (tangential) or not (free)")
+    wall_images: Literal["ghosts", "slip"] = Field(
+        "ghosts", description="velocity of the wall images in the shift's correction "
+        "(dr . grad) v: the wall treatment's (ghosts) | the free-slip mirror of the "
+        "source's (slip: no unresolved no-slip jump extrapolated; same bits on free-slip "
+        "and periodic sides)")
 
 
 class FreeSurfaceCfg(_Strict):

@@ -24,6 +24,19 @@ x^{n+1} = x^n + dt (v^n + v^{n+1}) / 2, an offset of dt |v^{n+1} - v^n| / 2 per 
 spin-down); ``new`` updates the pair list to x^{n+1} first (Xu; Lind et al.), one more
 geometry pass a step.
 
+Wall images in the velocity correction (``shifting.wall_images``): ``ghosts`` (the
+default) gives the images the wall treatment's velocity, so next to a no-slip wall grad v
+holds the jump from v to the ghost's 2 v_wall - v across the wall: d u / d y ~ u / y at
+the first row. Where the wall layer is resolved (nu = 1e-3 in the dam break) that is the
+flow's shear; at water's viscosity it is not (sqrt(nu t) = 0.3 mm against dx = 2.9 mm at
+a/dx = 20) and (dr . grad) v turned the shift's wall-normal component into tangential
+speed at the floor row: in the no-slip dam break it added 0.050 of the energy scale by
+T = 2.16, when the mechanical-energy check stopped the run (0.0069 to T = 3.05 on
+free-slip walls; docs/free_surface.md). ``slip`` gives the images the free-slip
+mirror of their source's velocity (normal component reversed, tangential kept,
+v_image = sign * v_src) in this correction only: the correction sees the flow outside
+the unresolved layer, and it is exact on free-slip and periodic sides (the same bits).
+
 The pairs of the step (built on the predicted positions) are reused: on the fused path
 the undirected pair list itself (each pair once, sums to both ends), on the reference
 path its directed pairs; both give the same shift to round-off.
@@ -77,7 +90,7 @@ def fickian_displacement_pairs(plist, v: np.ndarray, dt: float, V: np.ndarray,
                                          bool(uniform), plist.n_fluid)
         else:
             grad_C = pairloops.fickian(plist.a, plist.b, plist.src_b, plist.n_ff, W,
-                                       plist.dx, plist.dy, plist.F, V, W_dx, float(R),
+                                       *plist.r_ab_args(), plist.F, V, W_dx, float(R),
                                        bool(uniform), plist.n_fluid)
         return -D[:, None] * grad_C
 
@@ -150,6 +163,21 @@ def tangential_to_interface(dr: np.ndarray, grad_c: np.ndarray, h: float,
     return dr
 
 
+#: ``shifting.wall_images``: the velocity of the wall images in (dr . grad) v
+WALL_IMAGES = ("ghosts", "slip")
+
+
+def slip_image_velocity(images, v: np.ndarray) -> np.ndarray:
+    """Velocity of every point (fluid then images) with each wall image carrying the
+    free-slip mirror of its source's velocity: the components along the mirrored axes
+    reversed, the others kept (v_image = sign * v_src; a periodic copy keeps v)."""
+    if images.sign is None:
+        raise ValueError("shifting.wall_images = 'slip' needs wall images with a position "
+                         "map (Images.sign); this wall treatment has none: use 'ghosts'")
+    a = np.where(images.sign < 0, -1.0, 1.0)
+    return a * v[images.src]
+
+
 def shift(stepper, x: np.ndarray, v: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Apply the configured shifting to positions x and velocities v."""
     method = stepper.num.shifting
@@ -165,6 +193,11 @@ def shift(stepper, x: np.ndarray, v: np.ndarray, dt: float) -> tuple[np.ndarray,
     elif stepper.num.shifting_positions != "step":
         raise ValueError(f"shifting.positions {stepper.num.shifting_positions!r}; "
                          "accepted: step, new")
+    wall_images = getattr(stepper.num, "shifting_wall_images", "ghosts")
+    if wall_images not in WALL_IMAGES:
+        raise ValueError(f"shifting.wall_images {wall_images!r}; accepted: "
+                         f"{', '.join(WALL_IMAGES)}")
+    slip = wall_images == "slip"
     two_fluids = (stepper.num.shifting_interface == "tangential"
                   and float(np.ptp(stepper.rho)) > 0)
     if fused:
@@ -174,7 +207,11 @@ def shift(stepper, x: np.ndarray, v: np.ndarray, dt: float) -> tuple[np.ndarray,
         else:
             dr = fickian_displacement_pairs(plist, v, dt, stepper.V, stepper.setup.dx,
                                             A=coeff or 2.0, uniform=uni)
-        v_xy = op.velocity_components(plist, v)
+        if slip:
+            v_all = slip_image_velocity(plist.images, v)
+            v_xy = (np.ascontiguousarray(v_all[:, 0]), np.ascontiguousarray(v_all[:, 1]))
+        else:
+            v_xy = op.velocity_components(plist, v)
         grad_u = op.gradient_of_points(plist, v_xy[0], stepper.V, uniform=uni)
         grad_v = op.gradient_of_points(plist, v_xy[1], stepper.V, uniform=uni)
         if two_fluids:
@@ -187,7 +224,8 @@ def shift(stepper, x: np.ndarray, v: np.ndarray, dt: float) -> tuple[np.ndarray,
         else:
             dr = fickian_displacement(pairs, v, dt, V_all, stepper.setup.dx,
                                       A=coeff or 2.0)
-        v_all = pairs.images.velocity(v)
+        v_all = (slip_image_velocity(pairs.images, v) if slip else
+                 pairs.images.velocity(v))
         grad_u = op.gradient(pairs, v_all[:, 0], V_all)
         grad_v = op.gradient(pairs, v_all[:, 1], V_all)
         if two_fluids:

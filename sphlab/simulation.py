@@ -86,7 +86,8 @@ def numerics_from(cfg: RunConfig) -> Numerics:
                     shifting=cfg.shifting.method,
                     shifting_coefficient=cfg.shifting.coefficient,
                     shifting_positions=cfg.shifting.positions,
-                    shifting_interface=cfg.shifting.interface)
+                    shifting_interface=cfg.shifting.interface,
+                    shifting_wall_images=cfg.shifting.wall_images)
 
 
 def validate_setup(setup: SceneSetup) -> None:

@@ -80,6 +80,9 @@ class Numerics:
     #: two fluids: ``tangential`` drops the shift's component along the interface normal
     #: (the colour-gradient direction), ``free`` shifts across the interface too
     shifting_interface: str = "free"
+    #: the velocity of the wall images in the shift's (dr . grad) v: ``ghosts`` (the wall
+    #: treatment's) | ``slip`` (the free-slip mirror; sphlab.shifting)
+    shifting_wall_images: str = "ghosts"
     #: two fluids: the density of a pair across the interface in the PPE and the
     #: harmonic pressure gradient, ``mean`` (rho_i + rho_j)/2 (the chapter's) or
     #: ``segment``: integrated along the pair (sphlab.interface_density; hydrostatic
