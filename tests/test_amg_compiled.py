@@ -221,6 +221,8 @@ def test_threads_give_the_same_bits(monkeypatch, spin_down):
     """The parallel products (numerics.threads > 1) change no bit."""
     from sphlab import pairloops
 
+    if AC.numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba may use one thread here (NUMBA_NUM_THREADS)")
     monkeypatch.setattr(AC, "PARALLEL_MIN_ROWS", 0)
     before = pairloops.threads()
     out = {}
@@ -270,3 +272,18 @@ def test_a_run_is_the_same_with_either_engine():
         assert sim.solver.engine_used == engine
     for a, b in zip(states["pyamg"], states["numba"], strict=True):
         assert np.array_equal(a, b)
+
+
+def test_int64_indices(drop):
+    """A matrix with 64-bit indices (and a hierarchy whose levels mix index widths) runs
+    compiled with the same bits."""
+    systems = []
+    for K, f, x0, null in drop[:2]:
+        K = K.copy()
+        K.indices = K.indices.astype(np.int64)
+        K.indptr = K.indptr.astype(np.int64)
+        systems.append((K, f, x0, null))
+    ref = _run(S.PyAMGRugeStuben(engine="pyamg", sweep="forward_backward"), systems)
+    s = S.PyAMGRugeStuben(engine="numba", sweep="forward_backward")
+    _same(_run(s, systems), ref)
+    assert s.engine_used == "numba"
