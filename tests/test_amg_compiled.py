@@ -287,3 +287,27 @@ def test_int64_indices(drop):
     s = S.PyAMGRugeStuben(engine="numba", sweep="forward_backward")
     _same(_run(s, systems), ref)
     assert s.engine_used == "numba"
+
+
+def test_a_false_convergence_claim_of_the_compiled_cg_is_not_trusted(monkeypatch, spin_down):
+    """The solver's driver checks the compiled CG's answer as it checks SciPy's: a claim of
+    convergence (info 0) with the true residual above rtol is restarted from that x with
+    the iterations left."""
+    real = AC.CompiledCycle.cg
+    calls, done = [], []
+
+    def lying_once(self, A, b, x0, rtol, maxiter, unit=None, threads=1):
+        calls.append(maxiter)
+        if len(calls) == 1:
+            x, _, k = real(self, A, b, x0, 1e-2, min(maxiter, 2), unit, threads)
+            done.append(k)
+            return x, 0, k
+        return real(self, A, b, x0, rtol, maxiter, unit, threads)
+
+    monkeypatch.setattr(AC.CompiledCycle, "cg", lying_once)
+    K, f, x0, null = spin_down[-1]
+    s = S.PyAMGRugeStuben(sweep="forward_backward")
+    x, info = s.solve(K, f, x0=x0, nullspace=null)
+    assert s.engine_used == "numba"
+    assert len(calls) >= 2 and calls[1] == 500 - done[0]  # the iterations left
+    assert info.converged and info.iterations > done[0]
