@@ -1,5 +1,6 @@
-"""The AMG-preconditioned conjugate gradients of ``pyamg_rs`` as one compiled call
-(optional: numba, ``pip install 'sphlab[fast]'``).
+"""The AMG-preconditioned conjugate gradients of ``pyamg_rs`` and ``pyamg_cg`` as one
+compiled call (optional: numba, ``pip install 'sphlab[fast]'``; ``engine`` of those
+solvers).
 
 :class:`CompiledCycle` takes the arrays of a pyamg hierarchy (every level's A, P and R
 in CSR, the smoothers' sweeps, the dense pseudo-inverse that pyamg's ``pinv`` coarse
@@ -13,10 +14,11 @@ fast-math (no reassociation, no fused multiply-add):
 
 * Gauss-Seidel as pyamg's ``amg_core.gauss_seidel`` (rows in pyamg's order, forward
   ``0 .. n-1``, backward ``n-1 .. 0``; a row's off-diagonal sum in storage order from 0,
-  ``x_i = (b_i - sum) / a_ii`` where ``a_ii != 0``). A sweep that starts from x = 0
-  (the first visit of a level) skips the entries that meet a zero of x (for a forward
-  sweep the columns above the diagonal, in rows stored with sorted columns): they add
-  exact zeros, so the sums are the same bits, at half the reads.
+  ``x_i = (b_i - sum) / a_ii`` where ``a_ii != 0``), on BSR levels of 1 x 1 blocks as
+  ``amg_core.bsr_gauss_seidel`` (the terms subtracted from b_i one by one). A sweep
+  that starts from x = 0 (the first visit of a level) skips the entries that meet a zero
+  of x (for a forward sweep the columns above the diagonal, in rows stored with sorted
+  columns): they add exact zeros, so the sums are the same bits, at half the reads.
 * Matrix-vector products as SciPy's ``csr_matvec`` (a row's sum from 0 in storage order)
   or ``csc_matvec`` for a CSC R or P; ``b - A x``, ``x + P e`` as NumPy does them.
 * The coarse solve ``np.dot(Pinv, b)`` and every dot product through the same BLAS
@@ -30,12 +32,21 @@ So the cycle's output and the CG iterates equal the pyamg/SciPy path's to the bi
 
 Supported: V- and W-cycles, pyamg's ``gauss_seidel`` smoother (forward, backward or
 symmetric sweeps, any number of iterations, omega 1; also what ``block_gauss_seidel``
-is on a CSR level), CSR levels (R and P CSR or CSC), the ``pinv`` coarse solver.
-:func:`unsupported` names what a hierarchy has outside that (F- and AMLI-cycles, BSR
-levels, other smoothers or coarse solvers); the solver then keeps pyamg's path.
+is on levels of 1 x 1 blocks), float64 CSR levels and BSR levels of 1 x 1 blocks (R and
+P also CSC), the ``pinv`` coarse solver. :func:`unsupported` names what a hierarchy has
+outside that (F- and AMLI-cycles, larger blocks, other smoothers or coarse solvers, one
+level); the solver then keeps pyamg's path.
+
+The arrays are the hierarchy's own, passed without copies (the index arrays as unsigned
+views: numba tests every signed index for a negative value, which made the loops twice
+as slow as SciPy's); only a hierarchy whose levels mix 32- and 64-bit indices is copied
+to 64 bits. The levels travel in numba typed lists, whose methods numba compiles in
+every process (about 1 s at a process's first solve); the kernels themselves are
+cached on disk (about 14 s to compile on first use).
 
 ``threads > 1`` (``numerics.threads``) runs CG's products with the finest matrix and
-the fine-level residual in parallel over rows (each row's sum the same operations:
+the fine-level residual in parallel over rows from ``PARALLEL_MIN_ROWS`` rows (each
+row's sum the same operations:
 results identical on any thread count); Gauss-Seidel and the rest stay serial.
 """
 
@@ -57,7 +68,8 @@ except ImportError:  # pragma: no cover
 ENGINES = ("auto", "pyamg", "numba")
 #: cycles the compiled path runs (CG takes only the symmetric ones)
 CYCLES = ("V", "W")
-#: below this many rows the parallel products are not worth a fork and join
+#: below this many rows the parallel products are not worth a fork and join (a guess: on
+#: the shared two-core machine two threads made a 14,273-row product 3x slower)
 PARALLEL_MIN_ROWS = 20000
 
 _OP_DOWN, _OP_COARSE, _OP_UP = 0, 1, 2
