@@ -46,8 +46,8 @@ cached on disk (about 14 s to compile on first use).
 
 ``threads > 1`` (``numerics.threads``) runs CG's products with the finest matrix and
 the fine-level residual in parallel over rows from ``PARALLEL_MIN_ROWS`` rows (each
-row's sum the same operations:
-results identical on any thread count); Gauss-Seidel and the rest stay serial.
+row's sum the same operations: results identical on any thread count); Gauss-Seidel and
+the rest stay serial.
 """
 
 from __future__ import annotations
