@@ -7,7 +7,9 @@
 # is the subject of configs/reference/dam_break_lobovsky.yaml.
 # Water's kinematic viscosity (1e-6 m^2/s) on free-slip walls: the viscous layer,
 # sqrt(nu t) = 0.4 mm at T = 3, is a third of dx at a/dx = 40, and with no-slip ghosts at
-# this viscosity the surge tip diverges (docs/free_surface.md). The SPH front leads the
+# this viscosity the run diverges unless --set shifting.wall_images=slip (the shift's
+# velocity correction then ignores the unresolved no-slip jump; docs/free_surface.md,
+# "No-slip walls at water's viscosity"). The SPH front leads the
 # experiments by a constant time (T 0.27) and keeps their speed (docs/free_surface.md).
 # The symmetric pressure gradient is the negative adjoint of the difference divergence:
 # the projection cannot add energy, which at the far-wall impact the harmonic form does.
