@@ -14,7 +14,8 @@ hierarchy build, the solve, the rest): the current RSS before and after the phas
 the peak is named. Memory allocated inside compiled (numba) code is counted too, which
 tracemalloc would miss.
 
-Reported: the run's peak RSS (the scene built and the steps taken), the RSS after the
+Reported: the run's peak RSS (the scene built and the steps taken, one of them, ``--rebuild-at``,
+rebuilding the AMG hierarchy as the solver's adaptive rule does), the RSS after the
 scene was built, the steady RSS between steps, each phase's rise of the peak, pairs and
 PPE entries; a table on stdout and ``benchmarks/results/peak_memory[_poisson_disk].nc``.
 """
@@ -72,7 +73,7 @@ class Phases:
         setattr(owner, attr, wrapped)
 
 
-def child(n: int, steps: int, placement: str) -> dict:
+def child(n: int, steps: int, placement: str, rebuild_at: int = -1) -> dict:
     from sphlab_plugins import solvers as S
 
     import sphlab.operators as op
@@ -98,6 +99,8 @@ def child(n: int, steps: int, placement: str) -> dict:
     steady = []
     for k in range(steps):
         ph.step = k
+        if k == rebuild_at:  # what the adaptive rule does when convergence degrades
+            st.solver._stale = True
         before, peak0 = rss_now(), rss_peak()
         st.step(sim.state)
         ph.rows.append({"step": k, "phase": "step", "before": before, "after": rss_now(),
@@ -118,14 +121,18 @@ def main() -> None:
     ap.add_argument("--placement", choices=("lattice", "poisson_disk"), default="lattice")
     ap.add_argument("--child", type=int)
     ap.add_argument("--tag", default="", help="suffix of the result file")
+    ap.add_argument("--rebuild-at", type=int, default=2,
+                    help="step at which the hierarchy is rebuilt (as the adaptive rule "
+                         "does when a solve converges slowly; -1: never forced)")
     args = ap.parse_args()
     if args.child is not None:
-        print(json.dumps(child(args.child, args.steps, args.placement)))
+        print(json.dumps(child(args.child, args.steps, args.placement, args.rebuild_at)))
         return
     out = []
     for n in [int(s) for s in args.sizes.split(",")]:
         cmd = [sys.executable, str(Path(__file__).resolve()), "--child", str(n),
-               "--steps", str(args.steps), "--placement", args.placement]
+               "--steps", str(args.steps), "--placement", args.placement,
+               "--rebuild-at", str(args.rebuild_at)]
         r = subprocess.run(cmd, capture_output=True, text=True, cwd=HERE.parent)
         if r.returncode != 0:
             print(r.stderr[-3000:], file=sys.stderr)

@@ -7,8 +7,10 @@ particles (8 and 16 MB) therefore come from the heap, whose freed holes are not 
 the run's resident memory grew by 0.25 GiB that way (benchmarks/peak_memory.py). A fixed
 threshold of ``MMAP_THRESHOLD`` bytes keeps every block above it mapped on its own and
 unmapped when freed. Below it nothing changes: at 14,000 particles the largest pair array
-is 1.4 MB and stays on the heap as before. The user's own ``MALLOC_MMAP_THRESHOLD_``
-(glibc's environment variable) wins; elsewhere than glibc this does nothing.
+is 1.6 MB and stays on the heap as before, and the heap keeps up to ``TRIM_THRESHOLD``
+bytes of free memory at its top for the next step's temporaries. The user's own
+``MALLOC_MMAP_THRESHOLD_`` (glibc's environment variable) wins; elsewhere than glibc
+this does nothing.
 """
 
 from __future__ import annotations
@@ -19,7 +21,13 @@ import os
 
 #: blocks above this many bytes are mapped on their own (and unmapped when freed)
 MMAP_THRESHOLD = 4 * 2**20
-#: glibc's mallopt parameter number of the mmap threshold
+#: free memory at the top of the heap kept for the next allocations, bytes (a fixed mmap
+#: threshold also fixes the trim threshold, at 128 KiB by default: every freed temporary
+#: of a step at 14,000 particles would then be given back and faulted in again, which
+#: made the PPE coefficients five times slower)
+TRIM_THRESHOLD = 32 * 2**20
+#: glibc's mallopt parameter numbers
+_M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
 
 _done: bool | None = None
@@ -42,5 +50,6 @@ def release_large_blocks(threshold: int = MMAP_THRESHOLD) -> bool:
         return _done
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
     mallopt.restype = ctypes.c_int
-    _done = bool(mallopt(_M_MMAP_THRESHOLD, int(threshold)))
+    _done = bool(mallopt(_M_MMAP_THRESHOLD, int(threshold))
+                 and mallopt(_M_TRIM_THRESHOLD, max(TRIM_THRESHOLD, 2 * int(threshold))))
     return _done

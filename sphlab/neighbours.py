@@ -243,6 +243,10 @@ def build_pairs(images: Images, kernel: Kernel, h: float) -> Pairs:
 
 
 # --------------------------------------------------------------------------- pair list
+#: an empty array: "not given" for the compiled loops' optional arrays
+_EMPTY = np.empty(0)
+
+
 class PairView:
     """Directed pairs (i, j) over one block of a :class:`PairList`, with the attribute
     names of :class:`Pairs` (what a Laplacian plugin's ``pair_coefficients`` reads).
@@ -279,8 +283,18 @@ class PairView:
         stored = self._pl._derived.get("r")
         if stored is not None:
             return stored[self._block]
-        dx, dy = self._pl.dx[self._block], self._pl.dy[self._block]
+        dx, dy = self._r_ab()
         return np.sqrt(dx * dx + dy * dy)
+
+    def _r_ab(self) -> tuple[np.ndarray, np.ndarray]:
+        """(dx, dy) of r_ab = x_a - x_b over the block (forward orientation): the pair
+        list's when stored, else from the positions (the same bits)."""
+        pl, s = self._pl, self._block
+        if "dx" in pl._derived and "dy" in pl._derived:
+            return pl._derived["dx"][s], pl._derived["dy"][s]
+        a, b = pl.a[s], pl.b[s]
+        xs, ys = pl.x_all
+        return np.take(xs, a) - np.take(xs, b), np.take(ys, a) - np.take(ys, b)
 
     @property
     def src(self) -> np.ndarray:
@@ -289,7 +303,7 @@ class PairView:
     @property
     def r_ij(self) -> np.ndarray:
         s = -1.0 if self._reverse else 1.0
-        return s * np.column_stack([self._pl.dx[self._block], self._pl.dy[self._block]])
+        return s * np.column_stack(self._r_ab())
 
     @property
     def grad_W(self) -> np.ndarray:
@@ -332,10 +346,12 @@ class PairList:
     block_pairs: int = 2**15
     #: scratch buffers for :meth:`blockwise` (operators use slots 0, 1, 2)
     n_scratch: int = 3
-    #: from this many candidate pairs on, the cell list's pair indices (a, b, src_b) and
-    #: PPE slots are stored as 4-byte integers (8 below: numpy's gathers would convert
-    #: 4-byte indices at every call, which costs more than it saves on small lists); the
-    #: results are the same either way
+    #: from this many candidate pairs on the list is ``compact``: the cell list's pair
+    #: indices (a, b, src_b) and PPE slots are stored as 4-byte integers, and the PPE
+    #: matrix is handed out without its zero entries (:meth:`pruned_matrix`). Below,
+    #: 8-byte indices (numpy's gathers would convert 4-byte ones at every call) and the
+    #: full pattern (compacting it costs more than the products save on small lists).
+    #: The results are the same either way, to the bit
     compact_pairs: int = 2**21
     #: the compiled loops sum per particle in parallel (``gather``) from this many
     #: threads on; below, pair by pair (serially, faster on one thread: no transposed
@@ -378,6 +394,8 @@ class PairList:
         #: images of make_images' defaults, those of ``mirror_ghosts``)
         self.boundary = boundary
         self.n_builds = 0
+        #: whether the last search made the list compact (``compact_pairs``)
+        self.compact = False
         self.x_build: np.ndarray | None = None
         self._constants: dict[int, np.ndarray] = {}  # see set_constants
         self._cache: dict[tuple, np.ndarray] = {}
@@ -391,7 +409,7 @@ class PairList:
     #: attributes of one search, and of one update (released before the next search)
     _PER_BUILD = ("a", "b", "src_b", "_S_a", "_S_b", "indptr", "indices", "slot_a", "slot_b",
                   "slot_diag", "sign", "shift", "_dir", "_buffers", "gather_index")
-    _PER_STEP = ("x_all", "dx", "dy", "inside", "W", "F", "_derived")
+    _PER_STEP = ("x_all", "inside", "W", "F", "_derived")
 
     # ------------------------------------------------------------- search
     @property
@@ -453,7 +471,9 @@ class PairList:
             (self.indptr, self.indices, self.slot_a, self.slot_b,
              self.slot_diag) = cell_list.pattern(a, b, self.src_b, self.n_ff, n)
             self.n_nz = len(self.indices)
-            if len(a) >= self.compact_pairs and max(len(images.x), self.n_nz + 1) < 2**31:
+            self.compact = (len(a) >= self.compact_pairs
+                            and max(len(images.x), self.n_nz + 1) < 2**31)
+            if self.compact:
                 # 4-byte pair indices and slots (12 bytes a pair less: 0.13 GiB at 10^6
                 # particles); the compiled loops read either kind alike
                 for k in ("a", "b", "src_b", "slot_a", "slot_b"):
@@ -462,6 +482,7 @@ class PairList:
         else:
             self._search_kdtree(images, n, r_s)
             self._build_pattern(n)
+            self.compact = False
         self.sign = images.sign[n:]
         self.shift = images.shift[n:]
         self.x_build = x.copy()
@@ -566,13 +587,15 @@ class PairList:
         blocks = self.blocks()
         if self.backend == "numba" and self._kernel_code >= 0:  # one compiled pass
             self._parallel = self._use_parallel()
-            if not self._parallel:  # the stored five; r^2, r, grad W when asked for
-                values = self._geometry_buffers(self._STORED)
-                pairloops.geometry_lean(xs, ys, self.a, self.b, self.r_c**2, self.h,
-                                        self._kernel_code, self._kernel_sigma, *values)
-                for k, v in zip(self._STORED, values, strict=True):
-                    setattr(self, k, v)
-                self._derived = {}
+            if not self._parallel:  # dx, dy (not on a compact list), inside, W and F
+                keys = self._STORED_COMPACT if self.compact else self._STORED
+                values = self._geometry_buffers(keys)
+                (pairloops.geometry_min if self.compact else pairloops.geometry_lean)(
+                    xs, ys, self.a, self.b, self.r_c**2, self.h, self._kernel_code,
+                    self._kernel_sigma, *values)
+                stored = dict(zip(keys, values, strict=True))
+                self.inside, self.W, self.F = stored["inside"], stored["W"], stored["F"]
+                self._derived = {k: stored[k] for k in ("dx", "dy") if k in stored}
                 return rebuilt
             # pairs in parallel (the same), with the transposed copies
             values = self._geometry_buffers()
@@ -587,7 +610,7 @@ class PairList:
                 for buf, v in zip(values, self._geometry(xs, ys, s), strict=True):
                     buf[s] = v
         for k, v in zip(self._GEOMETRY, values, strict=True):
-            if k in self._STORED:
+            if k not in self._DERIVED:
                 setattr(self, k, v)
         self._derived = {k: v for k, v in zip(self._GEOMETRY, values, strict=True)
                          if k in self._DERIVED}
@@ -600,20 +623,34 @@ class PairList:
         return rebuilt
 
     _GEOMETRY = ("dx", "dy", "r2", "inside", "r", "W", "F", "gx", "gy")
-    #: the geometry kept as arrays by every path; the compiled serial path stores only
-    #: these (33 bytes a pair instead of 65: 0.36 GiB less at 10^6 particles) and the
-    #: compiled loops recompute r^2 and grad W from them by the same operations
+    #: the geometry the compiled serial path stores (33 bytes a pair instead of 65:
+    #: 0.36 GiB less at 10^6 particles); its loops recompute r^2 and grad W from it by
+    #: the same operations
     _STORED = ("dx", "dy", "inside", "W", "F")
-    #: products of the stored geometry, by the operations of the geometry pass (the
-    #: same bits): computed on first use after an update when not stored
-    _DERIVED = {"r2": lambda g, s: g.dx[s] * g.dx[s] + g.dy[s] * g.dy[s],
+    #: what it stores on a ``compact`` list (17 bytes a pair: 0.18 GiB less again): the
+    #: loops take r_ab from the positions (``r_ab_args``), about 10 % slower a loop
+    _STORED_COMPACT = ("inside", "W", "F")
+    #: the geometry that is derived from the rest, by the operations of the geometry
+    #: pass (the same bits), when it is not stored: on first use after an update
+    _DERIVED = {"dx": lambda g, s: np.take(g.x_all[0], g.a[s]) - np.take(g.x_all[0], g.b[s]),
+                "dy": lambda g, s: np.take(g.x_all[1], g.a[s]) - np.take(g.x_all[1], g.b[s]),
+                "r2": lambda g, s: g.dx[s] * g.dx[s] + g.dy[s] * g.dy[s],
                 "r": lambda g, s: np.sqrt(g.r2[s]),
                 "gx": lambda g, s: g.dx[s] * g.F[s],
                 "gy": lambda g, s: g.dy[s] * g.F[s]}
 
+    def r_ab_args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(dx, dy, xs, ys) for the compiled loops (``pairloops._r_ab``): the stored
+        dx and dy with empty positions, or, on a compact list, empty dx and dy with the
+        positions of every point."""
+        dx, dy = self._derived.get("dx"), self._derived.get("dy")
+        if dx is not None and dy is not None:
+            return dx, dy, _EMPTY, _EMPTY
+        return _EMPTY, _EMPTY, self.x_all[0], self.x_all[1]
+
     def _derived_value(self, key: str) -> np.ndarray:
-        """r2, r, gx or gy of the last update: stored, or computed now into a buffer
-        kept until the next search (and kept for this update)."""
+        """dx, dy, r2, r, gx or gy of the last update: stored, or computed now into a
+        buffer kept until the next search (and kept for this update)."""
         value = self._derived.get(key)
         if value is None:
             value = self.buffer(("derived", key))
@@ -623,6 +660,10 @@ class PairList:
             self._derived[key] = value
         return value
 
+    dx = property(lambda self: self._derived_value("dx"),
+                  doc="x component of r_ab = x_a - x_b of each candidate pair (length)")
+    dy = property(lambda self: self._derived_value("dy"),
+                  doc="y component of r_ab (length)")
     r2 = property(lambda self: self._derived_value("r2"),
                   doc="|r_ab|^2 of each candidate pair (length^2)")
     r = property(lambda self: self._derived_value("r"),

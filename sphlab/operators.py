@@ -127,7 +127,7 @@ def divergence_pairs(plist: PairList, v_xy: tuple[np.ndarray, np.ndarray],
         if gather is not None:  # per particle, in parallel (the same to the bit)
             return _nb.divergence_g(gather, plist.b, plist.src_b, plist.gx, plist.gy, vx,
                                     vy, np.asarray(w, dtype=float), uniform, plist.n_fluid)
-        return _nb.divergence(plist.a, plist.b, plist.src_b, plist.n_ff, plist.dx, plist.dy,
+        return _nb.divergence(plist.a, plist.b, plist.src_b, plist.n_ff, *plist.r_ab_args(),
                               plist.F, vx, vy, np.asarray(w, dtype=float), uniform,
                               plist.n_fluid)
     gx, gy = plist.gx, plist.gy
@@ -182,8 +182,8 @@ def _gradient_nb(plist: PairList, q_end: np.ndarray, q: np.ndarray, V: np.ndarra
                               np.asarray(V, dtype=float),
                               pair_weight if weighted else np.empty(0), weighted, uniform,
                               plist.n_fluid)
-    return _nb.gradient(plist.a, plist.b, q_end, plist.src_b, plist.n_ff, plist.dx,
-                        plist.dy, plist.F, np.asarray(q, dtype=float),
+    return _nb.gradient(plist.a, plist.b, q_end, plist.src_b, plist.n_ff,
+                        *plist.r_ab_args(), plist.F, np.asarray(q, dtype=float),
                         np.asarray(V, dtype=float),
                         pair_weight if weighted else np.empty(0), weighted, uniform,
                         plist.n_fluid)
@@ -225,8 +225,8 @@ def gradient_symmetric_pairs(plist: PairList, p: np.ndarray, m: np.ndarray,
                                         p_rho2, p_rho2_b,
                                         np.asarray(m, dtype=float), plist.n_fluid)
     if plist.backend == "numba":
-        return _nb.gradient_symmetric(a, plist.b, src_b, p_end, plist.n_ff, plist.dx,
-                                      plist.dy, plist.F, p_rho2, p_rho2_b,
+        return _nb.gradient_symmetric(a, plist.b, src_b, p_end, plist.n_ff,
+                                      *plist.r_ab_args(), plist.F, p_rho2, p_rho2_b,
                                       np.asarray(m, dtype=float), plist.n_fluid)
     c = plist.blockwise(0, lambda s: np.take(p_rho2, a[s]) + np.take(p_rho2_b, p_end[s]))
     m_b, m_a = plist.at_b(m), plist.at_a_ff(m)
@@ -253,7 +253,7 @@ def morris_viscosity_pairs(plist: PairList, v_xy: tuple[np.ndarray, np.ndarray],
                                 eta2, v_xy[0], v_xy[1],
                                 *(np.asarray(q, dtype=float) for q in (m, rho, mu)),
                                 uniform, k0, plist.n_fluid)
-        return _nb.morris(plist.a, plist.b, plist.src_b, plist.n_ff, F, plist.dx, plist.dy,
+        return _nb.morris(plist.a, plist.b, plist.src_b, plist.n_ff, F, *plist.r_ab_args(),
                           eta2,
                           v_xy[0], v_xy[1], *(np.asarray(q, dtype=float) for q in (m, rho, mu)),
                           uniform, k0, plist.n_fluid)
@@ -308,9 +308,10 @@ def assemble_ppe(plist: PairList, laplacian, m: np.ndarray, rho: np.ndarray,
     rho), on the reverse view of the fluid-fluid pairs, block by block when the plugin
     declares ``pairwise``. Images are folded onto their sources; a particle's own image
     drops out (p_i - p_i = 0). The diagonal is minus the sum of the row, so constants
-    are in the null space to rounding. K holds no zero entries (``PairList.pruned_matrix``:
-    the skin's candidates beyond r_c are dropped), so its pattern changes from step to
-    step and a solver can keep K itself for its set-up.
+    are in the null space to rounding. On a ``compact`` pair list (large lists) K holds
+    no zero entries (``PairList.pruned_matrix``: the skin's candidates beyond r_c are
+    dropped), so its pattern changes from step to step and a solver keeps K itself for
+    its set-up, without a copy; otherwise K has the list's fixed pattern.
     """
     n_ff, nnz = plist.n_ff, plist.n_nz
     m_all = plist.images.scalar(m)
@@ -346,14 +347,15 @@ def assemble_ppe(plist: PairList, laplacian, m: np.ndarray, rho: np.ndarray,
         # peaks at the full data and the kept columns only
         del c_f, c_r
         plist.release_scratch()
-        return plist.pruned_matrix(data), w
+        return (plist.pruned_matrix(data) if plist.compact
+                else plist.matrix(data[:nnz])), w
     data = np.bincount(plist.slot_a, minlength=nnz + 1,
                        weights=plist.blockwise(1, lambda s: -np.take(w, a[s]) * c_f[s]))
     data -= np.bincount(plist.slot_b, minlength=nnz + 1, weights=plist.blockwise(
         1, lambda s: np.take(w, b[s]) * c_r[s], stop=n_ff))
     data = data[:nnz]
     data[plist.slot_diag] = -np.add.reduceat(data, plist.indptr[:-1])
-    return plist.pruned_matrix(data), w
+    return (plist.pruned_matrix(data) if plist.compact else plist.matrix(data)), w
 
 
 def ppe_image_source(plist: PairList, laplacian, m: np.ndarray, rho: np.ndarray,

@@ -180,14 +180,34 @@ if numba is not None:
             F[k] = f
 
     @_jit
-    def divergence(a, b, src_b, n_ff, dx, dy, F, vx, vy, w, uniform, n):
+    def geometry_min(xs, ys, a, b, r_c2, h, code, sigma, inside, W, F):
+        """inside, W and F of every candidate pair (the pair list's compact layout: r_ab
+        is taken from the positions where a loop needs it, :func:`_r_ab`)."""
+        for k in range(a.shape[0]):
+            _, _, _, _, ins, w, f = _pair_geometry(xs, ys, a[k], b[k], r_c2, h, code, sigma)
+            inside[k] = ins
+            W[k] = w
+            F[k] = f
+
+    @_jit
+    def _r_ab(dx, dy, xs, ys, i, j, k):
+        """r_ab of pair k (i = a, j = b): the stored dx, dy, or, when none are stored
+        (empty arrays), x_a - x_b from the positions of every point, as the geometry pass
+        computes it (the same bits)."""
+        if dx.shape[0] == 0:
+            return xs[i] - xs[j], ys[i] - ys[j]
+        return dx[k], dy[k]
+
+    @_jit
+    def divergence(a, b, src_b, n_ff, dx, dy, xs, ys, F, vx, vy, w, uniform, n):
         """sum_j w_j (v_j - v_i) . grad_W to both ends (w[0] times the sum if uniform);
         grad_W = F r_ab from the pair's dx, dy and F (the serial loops below alike)."""
         out = np.zeros(n)
         for k in range(a.shape[0]):
             i = a[k]
             j = b[k]
-            d = (vx[j] - vx[i]) * (dx[k] * F[k]) + (vy[j] - vy[i]) * (dy[k] * F[k])
+            dxk, dyk = _r_ab(dx, dy, xs, ys, i, j, k)
+            d = (vx[j] - vx[i]) * (dxk * F[k]) + (vy[j] - vy[i]) * (dyk * F[k])
             if uniform:
                 out[i] += d
                 if k < n_ff:
@@ -201,15 +221,16 @@ if numba is not None:
         return out
 
     @_jit
-    def gradient(a, b, q_end, src_b, n_ff, dx, dy, F, q, V, pair_weight, weighted, uniform,
-                 n):
+    def gradient(a, b, q_end, src_b, n_ff, dx, dy, xs, ys, F, q, V, pair_weight, weighted,
+                 uniform, n):
         """sum_j V_j c_ij (q_j - q_i) grad_W to both ends, shape (n, 2); q at the b end is
         ``q[q_end[k]]`` (q_end = src_b for a per-particle q, b for a per-point one)."""
         out = np.zeros((n, 2))
         for k in range(a.shape[0]):
             i = a[k]
-            gxk = dx[k] * F[k]
-            gyk = dy[k] * F[k]
+            dxk, dyk = _r_ab(dx, dy, xs, ys, i, b[k], k)
+            gxk = dxk * F[k]
+            gyk = dyk * F[k]
             dq = q[q_end[k]] - q[i]
             if weighted:
                 dq = dq * pair_weight[k]
@@ -234,14 +255,16 @@ if numba is not None:
         return out
 
     @_jit
-    def gradient_symmetric(a, b, src_b, p_end, n_ff, dx, dy, F, p_rho2, p_rho2_b, m, n):
+    def gradient_symmetric(a, b, src_b, p_end, n_ff, dx, dy, xs, ys, F, p_rho2, p_rho2_b, m,
+                           n):
         """sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) grad_W, shape (n, 2); p/rho^2 at the b
         end is ``p_rho2_b[p_end[k]]`` (p_end = src_b, or b for per-point values)."""
         out = np.zeros((n, 2))
         for k in range(a.shape[0]):
             i = a[k]
-            gxk = dx[k] * F[k]
-            gyk = dy[k] * F[k]
+            dxk, dyk = _r_ab(dx, dy, xs, ys, i, b[k], k)
+            gxk = dxk * F[k]
+            gyk = dyk * F[k]
             c = p_rho2[i] + p_rho2_b[p_end[k]]
             cb = m[src_b[k]] * c
             out[i, 0] += cb * gxk
@@ -253,14 +276,16 @@ if numba is not None:
         return out
 
     @_jit
-    def morris(a, b, src_b, n_ff, F, dx, dy, eta2, vx, vy, m, rho, mu, uniform, k0, n):
+    def morris(a, b, src_b, n_ff, F, dx, dy, xs, ys, eta2, vx, vy, m, rho, mu, uniform, k0,
+               n):
         """Morris et al. (1997) viscous acceleration, shape (n, 2); r^2 from the pair's dx
         and dy (as the geometry computes it)."""
         out = np.zeros((n, 2))
         for k in range(a.shape[0]):
             i = a[k]
             j = b[k]
-            r2k = dx[k] * dx[k] + dy[k] * dy[k]
+            dxk, dyk = _r_ab(dx, dy, xs, ys, i, j, k)
+            r2k = dxk * dxk + dyk * dyk
             ux = -(vx[j] - vx[i])
             uy = -(vy[j] - vy[i])
             d = r2k + eta2
@@ -355,7 +380,7 @@ if numba is not None:
         return vx, vy
 
     @_jit
-    def fickian(a, b, src_b, n_ff, W, dx, dy, F, V, W_dx, R, uniform, n):
+    def fickian(a, b, src_b, n_ff, W, dx, dy, xs, ys, F, V, W_dx, R, uniform, n):
         """Concentration gradient of Fickian shifting with n = 4 (sphlab.shifting):
         f = 1 + R (W / W_dx)^4, a gets V_b f grad_W, b gets -V_a f grad_W (V[0] times
         the sums of +-f grad_W if uniform)."""
@@ -365,8 +390,9 @@ if numba is not None:
             ratio = W[k] / W_dx
             sq = ratio * ratio
             f = 1.0 + R * (sq * sq)
-            gxk = dx[k] * F[k]
-            gyk = dy[k] * F[k]
+            dxk, dyk = _r_ab(dx, dy, xs, ys, i, b[k], k)
+            gxk = dxk * F[k]
+            gyk = dyk * F[k]
             if uniform:
                 ex = f * gxk
                 ey = f * gyk

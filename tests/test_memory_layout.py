@@ -2,9 +2,10 @@
 
 - the compiled serial path stores dx, dy, inside, W and F only: r^2, r and grad W are
   recomputed by the same operations, to the same bits, and only when read;
-- the PPE matrix holds no zero entries (the skin's candidates beyond r_c), so a solver
-  keeps it without a copy; its products equal those of the full pattern to the bit;
-- large lists store 4-byte pair indices and slots: the same steps to the bit;
+- on large (``compact``) lists the PPE matrix holds no zero entries (the skin's
+  candidates beyond r_c), so a solver keeps it without a copy; its products equal those
+  of the full pattern to the bit; and the pair indices and slots take 4 bytes: the same
+  steps to the bit;
 - the coefficients' scratch buffer is freed after the assembly;
 - glibc's mmap threshold is fixed, unless the user set it.
 """
@@ -40,32 +41,66 @@ def _one_thread():
     pairloops.set_threads(before)
 
 
-def _plist(setup, backend: str = "numba", **kw) -> PairList:
+def _plist(setup, backend: str = "numba", compact: bool = False, **kw) -> PairList:
     h = 1.3 * setup.dx
     kern = registry.create("kernels", "cubic_spline")
     pl = PairList(setup.bounds, setup.sides, kern, h, skin=0.3 * h, backend=backend, **kw)
+    if compact:
+        pl.compact_pairs = 0
     pl.update(setup.x)
     return pl
 
 
 @pytest.mark.parametrize("sides", SIDES)
-def test_compiled_path_stores_five_pair_arrays_and_derives_the_rest_to_the_bit(sides):
+@pytest.mark.parametrize("compact", [False, True])
+def test_compiled_path_stores_few_pair_arrays_and_derives_the_rest_to_the_bit(sides,
+                                                                             compact):
     setup = _setup(900, sides=sides)
-    pl = _plist(setup)
-    assert pl._derived == {}  # nothing derived until asked for
+    pl = _plist(setup, compact=compact)
+    assert pl.compact is compact
     stored = {k for k in pl._buffers if isinstance(k, str)}
-    assert stored == set(PairList._STORED)
-    # a Laplacian's view reads r block by block, without deriving the whole list's
+    assert stored == set(PairList._STORED_COMPACT if compact else PairList._STORED)
+    assert set(pl._derived) == (set() if compact else {"dx", "dy"})  # nothing derived yet
+    # a Laplacian's view reads r and r_ij block by block, without deriving the list's
     view = PairView(pl, block=slice(0, 100))
-    assert np.array_equal(view.r, np.sqrt(pl.dx[:100] ** 2 + pl.dy[:100] ** 2))
-    assert pl._derived == {}
+    xs, ys = pl.x_all
+    dx = xs[pl.a[:100]] - xs[pl.b[:100]]
+    dy = ys[pl.a[:100]] - ys[pl.b[:100]]
+    assert np.array_equal(view.r, np.sqrt(dx * dx + dy * dy))
+    assert np.array_equal(view.r_ij, np.column_stack([dx, dy]))
+    assert set(pl._derived) <= {"dx", "dy"} and (compact or {"dx", "dy"} <= set(pl._derived))
     # what is derived equals what the geometry pass of the numpy path stores
     ref = _plist(setup, backend="numpy", search="cell_list")  # the same pairs
     for k in ("r2", "r", "gx", "gy", "dx", "dy", "W", "F", "inside"):
         assert np.array_equal(getattr(pl, k), getattr(ref, k)), k
-    assert set(pl._derived) == {"r2", "r", "gx", "gy"}
+    assert set(pl._derived) == {"dx", "dy", "r2", "r", "gx", "gy"}
     pl.update(setup.x + 1e-4 * setup.dx)  # the next update derives afresh
-    assert pl._derived == {}
+    assert set(pl._derived) == (set() if compact else {"dx", "dy"})
+
+
+@pytest.mark.parametrize("sides", SIDES)
+def test_operators_on_a_compact_list_equal_the_stored_layout_to_the_bit(sides):
+    """The compiled loops take r_ab from the positions on a compact list: the same sums."""
+    from sphlab.shifting import fickian_displacement_pairs
+
+    setup = _setup(900, sides=sides, two_phase=True)
+    out = []
+    for compact in (False, True):
+        pl = _plist(setup, compact=compact)
+        v_xy = op.velocity_components(pl, setup.v)
+        V = setup.m / setup.rho
+        p = np.sin(3 * setup.x[:, 0]) * np.cos(2 * setup.x[:, 1])
+        r = [op.divergence_pairs(pl, v_xy, V), op.gradient_pairs(pl, p, V),
+             op.gradient_of_points(pl, v_xy[0], V),
+             op.gradient_symmetric_pairs(pl, p, setup.m, setup.rho),
+             op.morris_viscosity_pairs(pl, v_xy, setup.m, setup.rho, setup.mu, 1e-4),
+             fickian_displacement_pairs(pl, setup.v, 1e-3, V, setup.dx)]
+        for u in (True, False):
+            r.append(op.divergence_pairs(pl, v_xy, V, uniform=u))
+        assert set(pl._derived) == (set() if compact else {"dx", "dy"})  # none derived
+        out.append(r)
+    for u, v in zip(*out, strict=True):
+        assert np.array_equal(u, v)
 
 
 @pytest.mark.parametrize("sides", SIDES)
@@ -73,9 +108,14 @@ def test_ppe_matrix_has_no_zero_entries_and_the_products_of_the_full_pattern(sid
     setup = _setup(900, sides=sides)
     lap = registry.create("laplacians", "cleary_monaghan")
     for backend in ("numba", "numpy"):
-        pl = _plist(setup, backend=backend)
+        pl = _plist(setup, backend=backend, compact=True, search="cell_list")
+        assert pl.compact
         K, _ = op.assemble_ppe(pl, lap, setup.m, setup.rho)
         assert K.nnz < pl.n_nz and np.all(K.data != 0.0)  # the skin's zeros are gone
+        small = _plist(setup, backend=backend, search="cell_list")
+        K_full, _ = op.assemble_ppe(small, lap, setup.m, setup.rho)  # not compact
+        assert not small.compact and K_full.nnz == small.n_nz
+        assert np.array_equal(K_full.toarray(), K.toarray())
         assert np.all(np.diff(K.indptr) > 0) and K.has_sorted_indices
         full = np.zeros(pl.n_nz)  # the same matrix in the full pattern
         rows = np.repeat(np.arange(pl.n_fluid), np.diff(K.indptr))
@@ -90,7 +130,7 @@ def test_ppe_matrix_has_no_zero_entries_and_the_products_of_the_full_pattern(sid
 
 def test_pruning_keeps_not_a_number_entries():
     setup = _setup(400)
-    pl = _plist(setup)
+    pl = _plist(setup, compact=True)
     data = np.zeros(pl.n_nz + 1)
     data[pl.slot_diag] = 1.0
     data[pl.slot_a[0]] = np.nan
@@ -130,7 +170,7 @@ def test_four_byte_pair_indices_give_the_same_steps_to_the_bit():
 def test_blockwise_assembly_frees_its_scratch_and_equals_one_block():
     setup = _setup(900, two_phase=True)
     lap = registry.create("laplacians", "cleary_monaghan")
-    pl = _plist(setup)
+    pl = _plist(setup, compact=True)
     K1, _ = op.assemble_ppe(pl, lap, setup.m, setup.rho)
     pl.block_pairs = max(pl.n_pairs // 5, 1)
     K5, _ = op.assemble_ppe(pl, lap, setup.m, setup.rho)
@@ -150,3 +190,28 @@ def test_mmap_threshold_is_fixed_unless_the_user_sets_it():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          env=env, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_a_rebuilt_hierarchy_frees_the_old_one_without_the_cyclic_collector():
+    """The cycle preconditioner holds no reference cycle: once the solver builds a new
+    hierarchy the old one is gone at once (it was kept until gc ran: 0.4 GiB at 10^6)."""
+    import gc
+    import weakref
+
+    import scipy.sparse as sp
+    from sphlab_plugins.solvers import PyAMGRugeStuben
+
+    n = 30
+    T = sp.diags([-np.ones(n - 1), 2.0 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1])
+    A = (sp.kron(T, sp.identity(n)) + sp.kron(sp.identity(n), T)).tocsr()
+    b = np.random.default_rng(1).standard_normal(n * n)
+    for engine in ("pyamg", "auto"):
+        s = PyAMGRugeStuben(engine=engine, max_coarse=4)
+        s.solve(A, b)
+        old = weakref.ref(s._ml)
+        gc.disable()
+        try:
+            s.setup(A * 1.5)
+            assert s._ml is not None and old() is None, engine
+        finally:
+            gc.enable()
