@@ -68,6 +68,9 @@ N_CHAPTER = 14273
 PHASES = ("neighbours", "operators", "setup", "solve", "rest")
 VARIANTS = {
     "pyamg_rs_fb": {"name": "pyamg_rs", "sweep": "forward_backward"},  # configs/*.yaml
+    # the same on pyamg's path (SciPy's CG; the default engine is the compiled solve)
+    "pyamg_rs_fb_pyamg": {"name": "pyamg_rs", "sweep": "forward_backward",
+                          "engine": "pyamg"},
     "pyamg_cg": {"name": "pyamg_cg"},
     "pyamg_cg_drop0.1": {"name": "pyamg_cg", "hierarchy_drop": 0.1},
     "pyamg_rs": {"name": "pyamg_rs"},
