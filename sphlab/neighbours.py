@@ -353,6 +353,9 @@ class PairList:
     #: full pattern (compacting it costs more than the products save on small lists).
     #: The results are the same either way, to the bit
     compact_pairs: int = 2**21
+    #: whether a compact list also leaves dx and dy out (0.18 GiB at 10^6 particles; the
+    #: loops then read the positions instead, 40-70 % slower each at 10^6)
+    compact_geometry: bool = True
     #: the compiled loops sum per particle in parallel (``gather``) from this many
     #: threads on; below, pair by pair (serially, faster on one thread: no transposed
     #: copies); both give the same sums to the bit
@@ -588,9 +591,10 @@ class PairList:
         if self.backend == "numba" and self._kernel_code >= 0:  # one compiled pass
             self._parallel = self._use_parallel()
             if not self._parallel:  # dx, dy (not on a compact list), inside, W and F
-                keys = self._STORED_COMPACT if self.compact else self._STORED
+                lean = self.compact and self.compact_geometry
+                keys = self._STORED_COMPACT if lean else self._STORED
                 values = self._geometry_buffers(keys)
-                (pairloops.geometry_min if self.compact else pairloops.geometry_lean)(
+                (pairloops.geometry_min if lean else pairloops.geometry_lean)(
                     xs, ys, self.a, self.b, self.r_c**2, self.h, self._kernel_code,
                     self._kernel_sigma, *values)
                 stored = dict(zip(keys, values, strict=True))
