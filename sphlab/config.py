@@ -109,6 +109,11 @@ class NumericsCfg(_Strict):
     viscous_term: Literal["morris", "consistent"] = Field(
         "morris", description="viscous term: Morris et al. 1997 (the chapter's) | the "
         "second-order consistent Laplacian (fatehi_manzari) on each velocity component")
+    divergence_wall_images: Literal["ghosts", "slip"] = Field(
+        "ghosts", description="velocity of the wall images in the PPE's divergence of v*: "
+        "the wall treatment's (ghosts) | the free-slip mirror of the source's (slip: the "
+        "no-slip mirror field, not divergence-free, left out of the PPE; the viscous term "
+        "keeps the ghosts; same bits on free-slip and periodic sides)")
 
     @field_validator("pair_backend")
     @classmethod

@@ -178,6 +178,23 @@ def slip_image_velocity(images, v: np.ndarray) -> np.ndarray:
     return a * v[images.src]
 
 
+def slip_images(images, key: str = "numerics.divergence_wall_images"):
+    """The images with the free-slip mirror as their velocity map (a = the position
+    map's sign, b = 0): ``Images.velocity`` then gives each wall image its source's
+    velocity with the components along the mirrored axes reversed, the others kept (and
+    the body-force share dv_body uniform across the wall, as the ghosts do), a periodic
+    copy v itself. On free-slip and periodic sides these are the ghosts' own a and b
+    (the same bits). Used by ``numerics.divergence_wall_images: slip`` (the PPE's
+    divergence of v*; sphlab.stepper)."""
+    from dataclasses import replace
+
+    if images.sign is None:
+        raise ValueError(f"{key} = 'slip' needs wall images with a position map "
+                         "(Images.sign); this wall treatment has none: use 'ghosts'")
+    return replace(images, a=np.where(images.sign < 0, -1.0, 1.0),
+                   b=np.zeros_like(images.b))
+
+
 def shift(stepper, x: np.ndarray, v: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Apply the configured shifting to positions x and velocities v."""
     method = stepper.num.shifting

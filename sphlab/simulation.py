@@ -83,6 +83,7 @@ def numerics_from(cfg: RunConfig) -> Numerics:
                     pair_backend=n.pair_backend, threads=n.threads,
                     gradient_correction=n.gradient_correction,
                     viscous_term=n.viscous_term,
+                    divergence_wall_images=n.divergence_wall_images,
                     shifting=cfg.shifting.method,
                     shifting_coefficient=cfg.shifting.coefficient,
                     shifting_positions=cfg.shifting.positions,

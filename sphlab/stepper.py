@@ -29,6 +29,7 @@ from .compat import check_compatible
 from .interface_density import INTERFACE_DENSITIES, segment_density
 from .interfaces import Boundary, Kernel, Laplacian, SceneSetup, Solver
 from .neighbours import Images, PairList, Pairs, build_pairs
+from .shifting import slip_images
 from .warm_start import galerkin_guess
 
 #: BLAS threads inside a step. Every BLAS call of the step is level 1 on vectors of N
@@ -83,6 +84,10 @@ class Numerics:
     #: the velocity of the wall images in the shift's (dr . grad) v: ``ghosts`` (the wall
     #: treatment's) | ``slip`` (the free-slip mirror; sphlab.shifting)
     shifting_wall_images: str = "ghosts"
+    #: the velocity of the wall images in the PPE's divergence of v* (and the
+    #: divergence_after diagnostic): ``ghosts`` (the wall treatment's) | ``slip`` (the
+    #: free-slip mirror, sphlab.shifting.slip_images; the viscous term keeps the ghosts)
+    divergence_wall_images: str = "ghosts"
     #: two fluids: the density of a pair across the interface in the PPE and the
     #: harmonic pressure gradient, ``mean`` (rho_i + rho_j)/2 (the chapter's) or
     #: ``segment``: integrated along the pair (sphlab.interface_density; hydrostatic
@@ -241,6 +246,14 @@ class ISPHStepper:
         if self.free_surface is not None and self.walls is not None:
             raise ValueError("free_surface.detection: not available with boundary.name = "
                              "'wall_particles'; accepted boundaries: the ghost plugins")
+        if self.num.divergence_wall_images not in ("ghosts", "slip"):
+            raise ValueError(f"numerics.divergence_wall_images "
+                             f"{self.num.divergence_wall_images!r}; accepted: ghosts, slip")
+        if self.num.divergence_wall_images == "slip" and (
+                self.walls is not None or getattr(laplacian, "own_gradient", False)):
+            raise ValueError("numerics.divergence_wall_images = 'slip' is not available "
+                             "with wall particles or a Laplacian with its own divergence; "
+                             "accepted there: 'ghosts'")
         if self.walls is None:  # the left null vector of a non-symmetric Laplacian's PPE
             self._adjoint, self._y_prev = None, None
         if self.num.interface_density not in INTERFACE_DENSITIES:
@@ -409,7 +422,10 @@ class ISPHStepper:
         :meth:`sphlab.neighbours.Images.velocity`); ``L``: the gradient correction
         (sphlab.correction), L_i : (grad v)_i."""
         w = self.V if self.num.divergence_weight == "volume" else self.m
-        v_all = pairs.images.velocity(v, dv_body)
+        im = pairs.images
+        if self.num.divergence_wall_images == "slip":
+            im = slip_images(im)
+        v_all = im.velocity(v, dv_body)
         w_all = self._all(pairs, w)
         if L is None:
             return op.divergence(pairs, v_all, w_all)
@@ -688,7 +704,7 @@ class ISPHStepper:
         w_div = self.V if self.num.divergence_weight == "volume" else self.m
         dv_body = None if c_img is None else dt * self.gravity
         L, L_div, rep.correction_fallback = self.gradient_correction()
-        div_star = self._divergence_fused(op.velocity_components(pl, v_star, dv_body), w_div,
+        div_star = self._divergence_fused(self._divergence_velocity(v_star, dv_body), w_div,
                                           L_div)
         pl.rho_pair = (segment_density(pl.a, pl.src_b, np.where(pl.inside, pl.r, np.inf),
                                        self.rho, self.setup.dx, n_both=pl.n_ff)
@@ -743,7 +759,7 @@ class ISPHStepper:
         # diagnostics on the same pairs
         rep.divergence_before = op.rms(div_star)
         rep.divergence_after = op.rms(self._divergence_fused(
-            op.velocity_components(pl, v_new), w_div, L_div) if D_ppe is None
+            self._divergence_velocity(v_new), w_div, L_div) if D_ppe is None
             else _apply_divergence(D_ppe, v_new))
         # phase-aware: rho_i sum_j V_j W_ij / rho_i - 1 (= rho_summation/rho_0 - 1 in one fluid)
         vol_sum = op.summation_density_pairs(pl, self.V, self.W0, uniform=uni)
@@ -752,6 +768,18 @@ class ISPHStepper:
 
         self._last_from_plist = True
         return self._finish(state, rep, x_new, v_new, p, dt, t_start)
+
+    def _divergence_velocity(self, v: np.ndarray, dv_body: np.ndarray | None = None
+                             ) -> tuple[np.ndarray, np.ndarray]:
+        """Velocity components of every point in the PPE's divergence on the pair list:
+        the wall treatment's images, or their free-slip mirror with
+        ``numerics.divergence_wall_images: slip``."""
+        pl = self.plist
+        if self.num.divergence_wall_images == "slip":
+            from types import SimpleNamespace
+
+            pl = SimpleNamespace(images=slip_images(pl.images), backend=pl.backend)
+        return op.velocity_components(pl, v, dv_body)
 
     def _divergence_fused(self, v_xy: tuple[np.ndarray, np.ndarray], w: np.ndarray,
                           L: np.ndarray | None) -> np.ndarray:
