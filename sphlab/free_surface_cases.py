@@ -2,7 +2,10 @@
 
 - ``dam_break``: a column of width a and height n^2 a (``scene.fill``: one rectangle in the
   lower-left corner) released at t = 0 under gravity. Diagnostics: the surge-front
-  position (the largest x of a particle plus dx/2) and the residual column height at the
+  position (the largest x of a particle plus dx/2), the front of the connected fluid
+  body (the same for the largest group of particles linked by distances below 1.5 dx, so
+  that a particle thrown ahead of the surge is not the front) and the number of
+  particles ahead of it, and the residual column height at the
   back wall (the top of the contiguous column of particles within dx of the left wall).
   Metrics: Z = front / a against Martin & Moyce (1952) and Koshizuka & Oka (1996) at
   their times T = t sqrt(2 g / a) <= ``T_MAX``, the height / (n^2 a) against Martin &
@@ -168,8 +171,38 @@ def dam_break_diagnostics(x: np.ndarray, bounds, dx: float) -> dict[str, float]:
     stops = np.flatnonzero(np.diff(np.concatenate([[0.0], ys])) > 2.5 * dx)
     n_column = int(stops[0]) if stops.size else ys.size  # particles below the first gap
     height = float(ys[n_column - 1] + 0.5 * dx) if n_column else float("nan")
-    return {"front_position": float(np.max(x[:, 0]) - x0 + 0.5 * dx),
-            "column_height": height}
+    out = {"front_position": float(np.max(x[:, 0]) - x0 + 0.5 * dx),
+           "column_height": height}
+    front_body, ahead = body_front(x, dx)
+    out["front_position_body"] = float(front_body - x0 + 0.5 * dx)
+    out["front_particles_ahead"] = float(ahead)
+    return out
+
+
+#: the link length of the connected fluid body (units of dx): two particles closer than
+#: this belong to one body
+BODY_LINK = 1.5
+
+
+def body_front(x: np.ndarray, dx: float, link: float = BODY_LINK) -> tuple[float, int]:
+    """The front of the connected fluid body: the largest x of the largest group of
+    particles connected by links shorter than ``link`` dx (a particle thrown ahead of
+    the surge, with no neighbour within that distance, is a group of its own), and the
+    number of particles beyond it (those ahead of the body: 0 while the front is the
+    body's). (largest x, count)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    n = len(x)
+    if n == 0:
+        return float("nan"), 0
+    pairs = cKDTree(x).query_pairs(r=link * dx, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    body = label == np.argmax(np.bincount(label))
+    front = float(np.max(x[body, 0]))
+    return front, int(np.count_nonzero(x[:, 0] > front))
 
 
 def _compare(t_model: np.ndarray, q_model: np.ndarray, t_exp: np.ndarray,
@@ -210,6 +243,7 @@ def dam_break_metrics(ds: Any, a: float, height: float, g: float,
     ok = np.isfinite(ds["front_position"].values)
     t, front = t[ok], ds["front_position"].values[ok]
     col = ds["column_height"].values[ok]
+    body = ds["front_position_body"].values[ok] if "front_position_body" in ds else None
     T = t * math.sqrt(2.0 * g / a)
     tau = t * math.sqrt(g / a)
     out: dict[str, float] = {}
@@ -220,10 +254,19 @@ def dam_break_metrics(ds: Any, a: float, height: float, g: float,
         out[f"front_points_{name}"] = n
         dT, mx_off = _time_offset(T, front / a, T_e, Z_e, t_max)
         out[f"front_time_offset_{name}"], out[f"front_error_{name}_offset_max"] = dT, mx_off
+        if body is not None:  # the front of the connected body (datasets since session 10)
+            mx, rms, _ = _compare(T, body / a, T_e, Z_e, t_max)
+            out[f"front_body_error_{name}_max"], out[f"front_body_error_{name}_rms"] = mx, rms
+            dT, mx_off = _time_offset(T, body / a, T_e, Z_e, t_max)
+            out[f"front_body_time_offset_{name}"] = dT
+            out[f"front_body_error_{name}_offset_max"] = mx_off
     tau_e, eta_e = martin_moyce_height()
     mx, rms, n = _compare(tau, col / height, tau_e, eta_e, t_max / math.sqrt(2.0))
     out["height_error_martin_moyce_max"], out["height_error_martin_moyce_rms"] = mx, rms
     out["height_points_martin_moyce"] = n
+    if "front_particles_ahead" in ds:  # the most particles ahead of the body, T <= t_max
+        ahead = ds["front_particles_ahead"].values[ok][T <= t_max + 1e-12]
+        out["front_particles_ahead_max"] = float(np.max(ahead)) if ahead.size else 0.0
     out["T_end"] = float(T[-1]) if T.size else float("nan")
     return out
 
@@ -236,6 +279,9 @@ def dam_break_figure(ds: Any, a: float, height: float, g: float, path: Path) -> 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
     T = t * math.sqrt(2 * g / a)
     axes[0].plot(T, ds["front_position"].values / a, "C0-", label="SPH")
+    if "front_position_body" in ds:
+        axes[0].plot(T, ds["front_position_body"].values / a, "C2--", lw=1.0,
+                     label="SPH, connected body")
     for (T_e, Z_e), lab, mk in ((martin_moyce_front(), "Martin & Moyce 1952", "ks"),
                                 (koshizuka_oka_front(), "Koshizuka & Oka 1996", "r^")):
         axes[0].plot(T_e, Z_e, mk, mfc="none", ms=5, label=lab)

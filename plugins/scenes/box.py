@@ -771,8 +771,15 @@ class Box(Scene):
                                "particles"},
             "front_position": {"units": "m", "long_name": "surge front: largest particle x "
                                "+ dx/2, from the back wall"},
+            "front_position_body": {"units": "m", "long_name": "surge front of the "
+                                    "connected fluid body: largest x + dx/2 of the largest "
+                                    "group of particles linked by distances < 1.5 dx, from "
+                                    "the back wall"},
+            "front_particles_ahead": {"units": "1", "long_name": "particles ahead of the "
+                                      "connected body's front (thrown ahead of the surge)"},
             "column_height": {"units": "m", "long_name": "residual column height at the "
-                              "back wall: fluid area within 2 dx of it / (2 dx)"},
+                              "back wall: the top of the contiguous column of particles "
+                              "within dx of it (a gap above 2.5 dx ends it) + dx/2"},
             "semi_axis_a": {"units": "m", "long_name": "drop semi-axis along x, "
                             "2 sqrt(<(x - x_c)^2>)"},
             "semi_axis_b": {"units": "m", "long_name": "drop semi-axis along y, "
