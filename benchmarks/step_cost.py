@@ -78,6 +78,8 @@ VARIANTS = {
     # before session 8: the first pass of the C/F splitting only
     "pyamg_rs_fb_first_pass": {"name": "pyamg_rs", "sweep": "forward_backward",
                                "second_pass": False},
+    # the W-cycle (symmetric: CG takes it; the compiled solve runs it)
+    "pyamg_rs_fb_W": {"name": "pyamg_rs", "sweep": "forward_backward", "cycle": "W"},
     # the F-cycle (flat iterations on Poisson-disk starts; not symmetric: GMRES)
     "pyamg_rs_fb_F_gmres": {"name": "pyamg_rs", "sweep": "forward_backward", "cycle": "F",
                             "accel": "gmres"},
