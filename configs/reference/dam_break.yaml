@@ -9,7 +9,9 @@
 # sqrt(nu t) = 0.4 mm at T = 3, is a third of dx at a/dx = 40, and with no-slip ghosts at
 # this viscosity the run diverges unless --set shifting.wall_images=slip (the shift's
 # velocity correction then ignores the unresolved no-slip jump; docs/free_surface.md,
-# "No-slip walls at water's viscosity"). The SPH front leads the
+# "No-slip walls at water's viscosity"); with --set numerics.divergence_wall_images=slip
+# as well no particle is thrown ahead of the surge and the front errors are free
+# slip's. The SPH front leads the
 # experiments by a constant time (T 0.27) and keeps their speed (docs/free_surface.md).
 # The symmetric pressure gradient is the negative adjoint of the difference divergence:
 # the projection cannot add energy, which at the far-wall impact the harmonic form does.
