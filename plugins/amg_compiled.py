@@ -83,14 +83,9 @@ def available() -> bool:
 def resolve_engine(engine: str) -> str:
     """The engine ``auto`` / ``pyamg`` / ``numba`` stands for here (``auto``: numba when
     installed). ValueError for another value, or for ``numba`` without numba."""
-    if engine not in ENGINES:
-        raise ValueError(f"engine {engine!r}; accepted: {', '.join(map(repr, ENGINES))}")
-    if engine == "numba" and not available():
-        raise ValueError("engine 'numba': numba is not installed (pip install "
-                         "'sphlab[fast]'); accepted here: 'auto', 'pyamg'")
-    if engine == "auto":
-        return "numba" if available() else "pyamg"
-    return engine
+    from sphlab.pairloops import resolve_choice
+
+    return resolve_choice(engine, "engine", ENGINES, "pyamg", available())
 
 
 def _sweeps(smoother: Any) -> list[int] | str:

@@ -43,17 +43,26 @@ def available() -> bool:
     return numba is not None
 
 
+def resolve_choice(value: str, key: str, accepted: tuple[str, ...], fallback: str,
+                   installed: bool) -> str:
+    """What a setting ``key`` whose values are ``accepted`` (``auto``, ``fallback`` and
+    ``numba``) stands for here: ``auto`` is numba when ``installed``, else ``fallback``.
+    ValueError naming the key and the accepted values for another value, or for
+    ``numba`` when it is not installed."""
+    if value not in accepted:
+        raise ValueError(f"{key} {value!r}; accepted: {', '.join(accepted)}")
+    if value == "numba" and not installed:
+        raise ValueError(f"{key} 'numba': numba is not installed (pip install "
+                         f"'sphlab[fast]'); accepted here: auto, {fallback}")
+    if value == "auto":
+        return "numba" if installed else fallback
+    return value
+
+
 def resolve(backend: str) -> str:
     """The backend ``auto`` / ``numpy`` / ``numba`` stands for here (ValueError when
     numba is asked for and not installed)."""
-    if backend not in BACKENDS:
-        raise ValueError(f"pair_backend {backend!r}; accepted: {', '.join(BACKENDS)}")
-    if backend == "numba" and not available():
-        raise ValueError("pair_backend 'numba': numba is not installed (pip install "
-                         "'sphlab[fast]'); accepted here: auto, numpy")
-    if backend == "auto":
-        return "numba" if available() else "numpy"
-    return backend
+    return resolve_choice(backend, "pair_backend", BACKENDS, "numpy", available())
 
 
 #: the environment variable giving the compiled loops' thread count when the run's

@@ -85,8 +85,7 @@ def test_engine_parameter():
     assert S.PyAMGRugeStuben().engine == "auto"
     assert S.PyAMGCG().engine == "auto"
     for cls in (S.PyAMGRugeStuben, S.PyAMGCG):
-        with pytest.raises(ValueError, match="engine 'fast'; accepted: 'auto', 'pyamg', "
-                                             "'numba'"):
+        with pytest.raises(ValueError, match="engine 'fast'; accepted: auto, pyamg, numba"):
             cls(engine="fast")
         s = cls(engine="pyamg")
         assert s.get_params()["engine"] == "pyamg"
@@ -99,7 +98,7 @@ def test_without_numba_the_pyamg_path_runs(monkeypatch, drop):
     ref = _run(S.PyAMGRugeStuben(engine="pyamg", sweep="forward_backward"), drop)
     monkeypatch.setattr(AC, "numba", None)
     assert AC.resolve_engine("auto") == "pyamg"
-    with pytest.raises(ValueError, match="numba is not installed.*'auto', 'pyamg'"):
+    with pytest.raises(ValueError, match="numba is not installed.*accepted here: auto, pyamg"):
         S.PyAMGRugeStuben(engine="numba")
     s = S.PyAMGRugeStuben(sweep="forward_backward")
     _same(_run(s, drop), ref)
