@@ -16,40 +16,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_reliability import _max_difference as _reliability_difference
 
 from sphlab import config as C
 from sphlab.checkpoint import CheckpointError, checkpoint_path, load, previous_path
 from sphlab.simulation import Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
-TIMINGS = {"solver_seconds", "setup_seconds", "neighbour_seconds", "operator_seconds",
-           "step_seconds"}
 
 
 def _max_difference(a, b) -> float:
-    """Largest absolute difference over every non-timing variable (strings compared
-    for equality, NaN patterns equal) and equal metrics."""
-    assert set(a.data_vars) == set(b.data_vars)
-    worst = 0.0
-    for k in [*a.data_vars, "time", "snapshot_time"]:
-        if k in TIMINGS:
-            continue
-        x, y = a[k].values, b[k].values
-        assert x.shape == y.shape, k
-        if x.dtype.kind == "O":
-            assert (x == y).all(), k
-            continue
-        if x.size:
-            fx, fy = x.astype(float), y.astype(float)
-            assert np.array_equal(np.isnan(fx), np.isnan(fy)), k
-            d = np.abs(fx - fy)
-            if np.isfinite(d).any():
-                worst = max(worst, float(np.nanmax(d)))
-    metrics = {k for k in a.attrs if k.startswith("metric_")}
-    assert metrics == {k for k in b.attrs if k.startswith("metric_")}
-    for k in metrics:
-        assert np.array_equal(a.attrs[k], b.attrs[k], equal_nan=True), k
-    return worst
+    """Largest absolute difference over every non-timing variable, and equal metrics."""
+    return _reliability_difference(a, b, metrics=True)
 
 
 def _slab(every: int = 5) -> C.RunConfig:

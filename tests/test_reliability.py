@@ -44,9 +44,10 @@ def _tiny(**over) -> C.RunConfig:
     return C.resolve(raw, over)
 
 
-def _max_difference(a: xr.Dataset, b: xr.Dataset) -> float:
+def _max_difference(a: xr.Dataset, b: xr.Dataset, metrics: bool = False) -> float:
     """Largest absolute difference over every non-timing variable of two run datasets
-    (and their coordinates); the variables and shapes must match."""
+    (and their coordinates); the variables and shapes must match, strings and NaN
+    patterns be equal, and with ``metrics`` the run metrics too."""
     assert set(a.data_vars) == set(b.data_vars)
     worst = 0.0
     for k in [*a.data_vars, "time", "snapshot_time"]:
@@ -54,10 +55,20 @@ def _max_difference(a: xr.Dataset, b: xr.Dataset) -> float:
             continue
         x, y = a[k].values, b[k].values
         assert x.shape == y.shape, k
+        if x.dtype.kind == "O":
+            assert (x == y).all(), k
+            continue
         if x.size:
-            d = np.abs(x.astype(float) - y.astype(float))
-            worst = max(worst, float(np.nanmax(d)) if np.isfinite(d).any() else 0.0)
-            assert np.array_equal(np.isnan(x.astype(float)), np.isnan(y.astype(float))), k
+            fx, fy = x.astype(float), y.astype(float)
+            assert np.array_equal(np.isnan(fx), np.isnan(fy)), k
+            d = np.abs(fx - fy)
+            if np.isfinite(d).any():
+                worst = max(worst, float(np.nanmax(d)))
+    if metrics:
+        names = {k for k in a.attrs if k.startswith("metric_")}
+        assert names == {k for k in b.attrs if k.startswith("metric_")}
+        for k in names:
+            assert np.array_equal(a.attrs[k], b.attrs[k], equal_nan=True), k
     return worst
 
 
