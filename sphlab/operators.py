@@ -172,6 +172,22 @@ def gradient_of_points(plist: PairList, q_all: np.ndarray, V: np.ndarray,
     return _gradient_of_differences(plist, dq, V, uniform)
 
 
+def gradients_of_points(plist: PairList, u_all: np.ndarray, w_all: np.ndarray,
+                        V: np.ndarray, uniform: bool = False
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`gradient_of_points` of two fields (e.g. both velocity components), the
+    same values to the bit; on the serial compiled loops in one pass over the pairs."""
+    if plist.backend == "numba" and plist.gather is None:
+        g = _nb.gradient_of_two(plist.a, plist.b, plist.src_b, plist.n_ff,
+                                *plist.r_ab_args(), plist.F,
+                                np.asarray(u_all, dtype=float),
+                                np.asarray(w_all, dtype=float),
+                                np.asarray(V, dtype=float), uniform, plist.n_fluid)
+        return np.ascontiguousarray(g[:, :2]), np.ascontiguousarray(g[:, 2:])
+    return (gradient_of_points(plist, u_all, V, uniform=uniform),
+            gradient_of_points(plist, w_all, V, uniform=uniform))
+
+
 def _gradient_nb(plist: PairList, q_end: np.ndarray, q: np.ndarray, V: np.ndarray,
                  uniform: bool, pair_weight: np.ndarray | None) -> np.ndarray:
     weighted = pair_weight is not None

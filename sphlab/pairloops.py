@@ -264,6 +264,53 @@ if numba is not None:
         return out
 
     @_jit
+    def gradient_of_two(a, b, src_b, n_ff, dx, dy, xs, ys, F, u, w, V, uniform, n):
+        """:func:`gradient` of two per-point fields u and w in one pass, shape (n, 4):
+        columns 0-1 grad u, 2-3 grad w (q_end = b, no pair weight), each by the same
+        operations in the same order as a call of :func:`gradient` of its own (the
+        same bits), the pairs read once."""
+        out = np.zeros((n, 4))
+        for k in range(a.shape[0]):
+            i = a[k]
+            j = b[k]
+            dxk, dyk = _r_ab(dx, dy, xs, ys, i, j, k)
+            gxk = dxk * F[k]
+            gyk = dyk * F[k]
+            du = u[j] - u[i]
+            dw = w[j] - w[i]
+            if uniform:
+                e0 = du * gxk
+                e1 = du * gyk
+                e2 = dw * gxk
+                e3 = dw * gyk
+                out[i, 0] += e0
+                out[i, 1] += e1
+                out[i, 2] += e2
+                out[i, 3] += e3
+                if k < n_ff:
+                    out[j, 0] += e0
+                    out[j, 1] += e1
+                    out[j, 2] += e2
+                    out[j, 3] += e3
+            else:
+                ub = V[src_b[k]] * du
+                wb = V[src_b[k]] * dw
+                out[i, 0] += ub * gxk
+                out[i, 1] += ub * gyk
+                out[i, 2] += wb * gxk
+                out[i, 3] += wb * gyk
+                if k < n_ff:
+                    ua = V[i] * du
+                    wa = V[i] * dw
+                    out[j, 0] += ua * gxk
+                    out[j, 1] += ua * gyk
+                    out[j, 2] += wa * gxk
+                    out[j, 3] += wa * gyk
+        if uniform:
+            out *= V[0]
+        return out
+
+    @_jit
     def gradient_symmetric(a, b, src_b, p_end, n_ff, dx, dy, xs, ys, F, p_rho2, p_rho2_b, m,
                            n):
         """sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) grad_W, shape (n, 2); p/rho^2 at the b

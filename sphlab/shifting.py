@@ -229,8 +229,8 @@ def shift(stepper, x: np.ndarray, v: np.ndarray, dt: float) -> tuple[np.ndarray,
             v_xy = (np.ascontiguousarray(v_all[:, 0]), np.ascontiguousarray(v_all[:, 1]))
         else:
             v_xy = op.velocity_components(plist, v)
-        grad_u = op.gradient_of_points(plist, v_xy[0], stepper.V, uniform=uni)
-        grad_v = op.gradient_of_points(plist, v_xy[1], stepper.V, uniform=uni)
+        grad_u, grad_v = op.gradients_of_points(plist, v_xy[0], v_xy[1], stepper.V,
+                                                uniform=uni)
         if two_fluids:
             grad_c = op.gradient_pairs(plist, colour(stepper.rho), stepper.V)
     else:

@@ -215,3 +215,19 @@ def test_a_rebuilt_hierarchy_frees_the_old_one_without_the_cyclic_collector():
             assert s._ml is not None and old() is None, engine
         finally:
             gc.enable()
+
+
+@pytest.mark.parametrize("sides", SIDES)
+@pytest.mark.parametrize("two_phase", [False, True])
+@pytest.mark.parametrize("compact", [False, True])
+def test_two_gradients_in_one_pass_equal_two_calls_to_the_bit(sides, two_phase, compact):
+    """The shift's velocity gradients in one pass over the pairs (``gradients_of_points``)
+    equal two calls of ``gradient_of_points``, uniform and weighted."""
+    setup = _setup(900, sides=sides, two_phase=two_phase)
+    pl = _plist(setup, compact=compact)
+    u, w = op.velocity_components(pl, setup.v)
+    V = setup.m / setup.rho * (1.0 + 0.2 * np.random.default_rng(5).random(setup.n))
+    for uniform in (True, False):
+        gu, gw = op.gradients_of_points(pl, u, w, V, uniform=uniform)
+        assert np.array_equal(gu, op.gradient_of_points(pl, u, V, uniform=uniform))
+        assert np.array_equal(gw, op.gradient_of_points(pl, w, V, uniform=uniform))
