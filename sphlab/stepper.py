@@ -694,12 +694,14 @@ class ISPHStepper:
                  op.morris_viscosity_pairs(pl, op.velocity_components(pl, v_n), self.m,
                                            self.rho, self.mu, eta2, uniform=uni))
             v_star = v_n + dt * a
+            del a
         else:
             v_star = v_n.copy()
         if self.gravity is not None:
             v_star += dt * self.gravity
         # 3. Dirichlet wall condition (ghosts carry the wall velocity; optional layer)
         v_star = self.boundary_layer(x_star, v_star)
+        del x_star, x_geom  # the pair list has its geometry (memory for the solve)
         # 4. pressure Poisson equation  L p = div(v*) / dt
         w_div = self.V if self.num.divergence_weight == "volume" else self.m
         dv_body = None if c_img is None else dt * self.gravity
@@ -725,6 +727,8 @@ class ISPHStepper:
         f = -w * div_star / dt
         if l_img is not None:  # L p + l = div(v*)/dt: the offsets go to the right side
             f += w * l_img
+        rep.divergence_before = op.rms(div_star)
+        del div_star, l_img
         rep.operator_seconds = time.perf_counter() - t0
 
         # 5. solve (pure Neumann: the constant is the null space; with a free surface
@@ -756,8 +760,7 @@ class ISPHStepper:
         x_new = x_n + 0.5 * dt * (v_n + v_new)
         x_new, v_new, rep.n_reflected, rep.max_outside = self.reflect_into_box(x_new, v_new)
 
-        # diagnostics on the same pairs
-        rep.divergence_before = op.rms(div_star)
+        # diagnostics on the same pairs (the divergence before: above)
         rep.divergence_after = op.rms(self._divergence_fused(
             self._divergence_velocity(v_new), w_div, L_div) if D_ppe is None
             else _apply_divergence(D_ppe, v_new))
