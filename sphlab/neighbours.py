@@ -283,18 +283,8 @@ class PairView:
         stored = self._pl._derived.get("r")
         if stored is not None:
             return stored[self._block]
-        dx, dy = self._r_ab()
+        dx, dy = self._pl.r_ab_block(self._block)
         return np.sqrt(dx * dx + dy * dy)
-
-    def _r_ab(self) -> tuple[np.ndarray, np.ndarray]:
-        """(dx, dy) of r_ab = x_a - x_b over the block (forward orientation): the pair
-        list's when stored, else from the positions (the same bits)."""
-        pl, s = self._pl, self._block
-        if "dx" in pl._derived and "dy" in pl._derived:
-            return pl._derived["dx"][s], pl._derived["dy"][s]
-        a, b = pl.a[s], pl.b[s]
-        xs, ys = pl.x_all
-        return np.take(xs, a) - np.take(xs, b), np.take(ys, a) - np.take(ys, b)
 
     @property
     def src(self) -> np.ndarray:
@@ -303,7 +293,7 @@ class PairView:
     @property
     def r_ij(self) -> np.ndarray:
         s = -1.0 if self._reverse else 1.0
-        return s * np.column_stack(self._r_ab())
+        return s * np.column_stack(self._pl.r_ab_block(self._block))
 
     @property
     def grad_W(self) -> np.ndarray:
@@ -325,8 +315,9 @@ class PairList:
 
     Per-step arrays over the candidates: dx, dy (r_ab = x_a - x_b), r2, r, W, F
     (= W'(r)/r), gx, gy (grad_a W_ab), ``inside`` (r < r_c). The compiled serial path
-    stores dx, dy, inside, W and F only; r2, r, gx and gy are then computed from them
-    when first read after an update (the same bits: the same operations).
+    stores dx, dy, inside, W and F only (on a ``compact`` list inside, W and F); the
+    rest is computed from them and the positions when first read after an update (the
+    same bits: the same operations).
 
     **Backends.** ``backend="numba"`` runs the geometry (built-in kernels) and the
     operators of ``sphlab.operators`` as compiled loops, one pass over the pairs each
@@ -592,14 +583,13 @@ class PairList:
             self._parallel = self._use_parallel()
             if not self._parallel:  # dx, dy (not on a compact list), inside, W and F
                 lean = self.compact and self.compact_geometry
-                keys = self._STORED_COMPACT if lean else self._STORED
-                values = self._geometry_buffers(keys)
-                (pairloops.geometry_min if lean else pairloops.geometry_lean)(
-                    xs, ys, self.a, self.b, self.r_c**2, self.h, self._kernel_code,
-                    self._kernel_sigma, *values)
-                stored = dict(zip(keys, values, strict=True))
-                self.inside, self.W, self.F = stored["inside"], stored["W"], stored["F"]
-                self._derived = {k: stored[k] for k in ("dx", "dy") if k in stored}
+                dx, dy = ((_EMPTY, _EMPTY) if lean
+                          else self._geometry_buffers(("dx", "dy")))
+                self.inside, self.W, self.F = self._geometry_buffers(self._STORED_COMPACT)
+                pairloops.geometry_lean(xs, ys, self.a, self.b, self.r_c**2, self.h,
+                                        self._kernel_code, self._kernel_sigma, dx, dy,
+                                        self.inside, self.W, self.F)
+                self._derived = {} if lean else {"dx": dx, "dy": dy}
                 return rebuilt
             # pairs in parallel (the same), with the transposed copies
             values = self._geometry_buffers()
@@ -631,17 +621,31 @@ class PairList:
     #: 0.36 GiB less at 10^6 particles); its loops recompute r^2 and grad W from it by
     #: the same operations
     _STORED = ("dx", "dy", "inside", "W", "F")
-    #: what it stores on a ``compact`` list (17 bytes a pair: 0.18 GiB less again): the
-    #: loops take r_ab from the positions (``r_ab_args``), about 10 % slower a loop
+    #: what it stores on a ``compact`` list with ``compact_geometry`` (17 bytes a pair:
+    #: 0.18 GiB less again): the loops take r_ab from the positions (``r_ab_args``)
     _STORED_COMPACT = ("inside", "W", "F")
     #: the geometry that is derived from the rest, by the operations of the geometry
     #: pass (the same bits), when it is not stored: on first use after an update
-    _DERIVED = {"dx": lambda g, s: np.take(g.x_all[0], g.a[s]) - np.take(g.x_all[0], g.b[s]),
-                "dy": lambda g, s: np.take(g.x_all[1], g.a[s]) - np.take(g.x_all[1], g.b[s]),
+    _DERIVED = {"dx": lambda g, s: g._from_positions(0, s),
+                "dy": lambda g, s: g._from_positions(1, s),
                 "r2": lambda g, s: g.dx[s] * g.dx[s] + g.dy[s] * g.dy[s],
                 "r": lambda g, s: np.sqrt(g.r2[s]),
                 "gx": lambda g, s: g.dx[s] * g.F[s],
                 "gy": lambda g, s: g.dy[s] * g.F[s]}
+
+    def _from_positions(self, axis: int, s: slice) -> np.ndarray:
+        """Component ``axis`` of r_ab = x_a - x_b over the pairs s, from the positions of
+        every point (as the geometry pass computes it)."""
+        q = self.x_all[axis]
+        return np.take(q, self.a[s]) - np.take(q, self.b[s])
+
+    def r_ab_block(self, s: slice) -> tuple[np.ndarray, np.ndarray]:
+        """(dx, dy) over the pairs s: the stored arrays' slices, or from the positions
+        (a block's worth of memory, not the whole list's)."""
+        dx, dy = self._derived.get("dx"), self._derived.get("dy")
+        if dx is not None and dy is not None:
+            return dx[s], dy[s]
+        return self._from_positions(0, s), self._from_positions(1, s)
 
     def r_ab_args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(dx, dy, xs, ys) for the compiled loops (``pairloops._r_ab``): the stored
@@ -859,7 +863,7 @@ class PairList:
         array that owns its memory) is compacted in place and shrunk, so no second copy
         of the values exists at any time (0.2 GiB at 10^6 particles)."""
         n = self.n_fluid
-        if self.backend == "numba" and data.flags.owndata and data.base is None:
+        if self.backend == "numba" and data.flags.owndata:
             kept = int(np.count_nonzero(data[:self.n_nz]))
             ptr = np.empty(n + 1, dtype=self.indptr.dtype)
             idx = np.empty(kept, dtype=self.indices.dtype)

@@ -178,22 +178,15 @@ if numba is not None:
     def geometry_lean(xs, ys, a, b, r_c2, h, code, sigma, dx, dy, inside, W, F):
         """dx, dy, inside, W and F of every candidate pair (r^2, r and grad W = F r_ab
         are not stored: the loops below recompute them from dx, dy and F by the same
-        operations, to the same bits)."""
+        operations, to the same bits). Empty dx and dy: not stored either (the pair
+        list's compact layout; the loops take r_ab from the positions, :func:`_r_ab`)."""
+        store_r_ab = dx.shape[0] > 0
         for k in range(a.shape[0]):
             ddx, ddy, _, _, ins, w, f = _pair_geometry(xs, ys, a[k], b[k], r_c2, h, code,
                                                        sigma)
-            dx[k] = ddx
-            dy[k] = ddy
-            inside[k] = ins
-            W[k] = w
-            F[k] = f
-
-    @_jit
-    def geometry_min(xs, ys, a, b, r_c2, h, code, sigma, inside, W, F):
-        """inside, W and F of every candidate pair (the pair list's compact layout: r_ab
-        is taken from the positions where a loop needs it, :func:`_r_ab`)."""
-        for k in range(a.shape[0]):
-            _, _, _, _, ins, w, f = _pair_geometry(xs, ys, a[k], b[k], r_c2, h, code, sigma)
+            if store_r_ab:
+                dx[k] = ddx
+                dy[k] = ddy
             inside[k] = ins
             W[k] = w
             F[k] = f

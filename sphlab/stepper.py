@@ -721,7 +721,8 @@ class ISPHStepper:
         else:
             K, w = op.assemble_ppe(pl, self.laplacian, self.m, self.rho,
                                    symmetric_pairs=uni and self.laplacian.symmetric)
-            K_diag = K.diagonal()
+            # the fixed pattern's diagonal slots; a compact list's K has its own pattern
+            K_diag = K.diagonal() if pl.compact else K.data[pl.slot_diag]
             l_img = None if c_img is None else op.ppe_image_source(
                 pl, self.laplacian, self.m, self.rho, c_img)
         f = -w * div_star / dt
