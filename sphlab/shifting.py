@@ -171,11 +171,7 @@ def slip_image_velocity(images, v: np.ndarray) -> np.ndarray:
     """Velocity of every point (fluid then images) with each wall image carrying the
     free-slip mirror of its source's velocity: the components along the mirrored axes
     reversed, the others kept (v_image = sign * v_src; a periodic copy keeps v)."""
-    if images.sign is None:
-        raise ValueError("shifting.wall_images = 'slip' needs wall images with a position "
-                         "map (Images.sign); this wall treatment has none: use 'ghosts'")
-    a = np.where(images.sign < 0, -1.0, 1.0)
-    return a * v[images.src]
+    return slip_images(images, key="shifting.wall_images").velocity(v)
 
 
 def slip_images(images, key: str = "numerics.divergence_wall_images"):
