@@ -182,11 +182,50 @@ class FatehiManzari(Laplacian):
         self.max_condition = max_condition
         #: rows that fell back to Cleary-Monaghan at the last assembly
         self.n_fallback = 0
+        #: ``numerics.pair_backend`` (:meth:`bind_numerics`): ``auto`` / ``numba`` run the
+        #: coefficients compiled (sphlab.consistent_loops; auto: when numba is installed,
+        #: sphlab.pairloops.resolve), ``numpy`` the numpy form (:meth:`_coefficients_numpy`,
+        #: the reference); the same coefficients to round-off, the same fallback rows
+        self.backend = "auto"
+
+    def bind_numerics(self, numerics) -> None:
+        self.backend = getattr(numerics, "pair_backend", "auto")
+
+    def compiled(self) -> bool:
+        """Whether the coefficients run compiled (the backend rule of sphlab.pairloops)."""
+        from sphlab import pairloops
+
+        return pairloops.resolve(self.backend) == "numba"
 
     def pair_coefficients(self, pairs, m, rho):
         return self._coefficients(pairs, m, rho)
 
     def _coefficients(self, pairs, m, rho):
+        if self.compiled():
+            from sphlab import consistent_loops
+
+            a_ij, bad = consistent_loops.coefficients(pairs, m, rho, self.max_condition)
+            self.n_fallback = int(np.count_nonzero(bad))
+            return a_ij
+        return self._coefficients_numpy(pairs, m, rho)
+
+    def viscous_acceleration(self, pairs, v_all, m_all, rho_all, mu_all):
+        """sum_j a_ij (mu_i + mu_j)/2 (v_j - v_i) (N, 2), v_all the velocity of every
+        point (sphlab.correction.consistent_viscosity); compiled in one pass after the
+        particles' terms, a_ij not stored."""
+        if self.compiled():
+            from sphlab import consistent_loops
+
+            acc, bad = consistent_loops.viscosity(pairs, v_all, m_all, rho_all, mu_all,
+                                                  self.max_condition)
+            self.n_fallback = int(np.count_nonzero(bad))
+            return acc
+        a_ij = np.asarray(self._coefficients_numpy(pairs, m_all, rho_all), dtype=float)
+        c = a_ij * 0.5 * (mu_all[pairs.i] + mu_all[pairs.j])
+        return pairs.sum_i(c[:, None] * (v_all[pairs.j] - v_all[pairs.i]))
+
+    def _coefficients_numpy(self, pairs, m, rho):
+        """The coefficients in numpy (the reference form; ``pair_backend: numpy``)."""
         from sphlab.correction import invert, moment
 
         i, j, n = pairs.i, pairs.j, pairs.n_fluid

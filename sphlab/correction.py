@@ -119,19 +119,22 @@ VISCOUS_TERMS = ("morris", "consistent")
 
 
 def consistent_viscosity(pairs, v_all: np.ndarray, m_all: np.ndarray, rho_all: np.ndarray,
-                         mu_all: np.ndarray) -> np.ndarray:
+                         mu_all: np.ndarray, backend: str = "auto") -> np.ndarray:
     """Viscous acceleration (mu/rho) lap v with the second-order consistent Laplacian of
     ``fatehi_manzari`` applied to each velocity component (length/time^2, (N, 2)):
     sum_j a_ij (mu_i + mu_j)/2 (v_j - v_i), a_ij its coefficients (k_ij = 2/(rho_i +
     rho_j) included), v_j the images' velocities (their own map per component). Exact for
     a quadratic velocity field in one fluid on any particle distribution; across a
-    viscosity or density jump it is not consistent (the Morris form is the chapter's)."""
+    viscosity or density jump it is not consistent (the Morris form is the chapter's).
+
+    ``backend`` (``numerics.pair_backend``: auto / numba / numpy, the rule of
+    :func:`sphlab.pairloops.resolve`): compiled (sphlab.consistent_loops: two passes over
+    the pairs, a_ij not stored) or the numpy form; the same to round-off."""
     from . import registry
 
     lap = registry.create("laplacians", "fatehi_manzari")
-    a_ij = np.asarray(lap.pair_coefficients(pairs, m_all, rho_all), dtype=float)
-    c = a_ij * 0.5 * (mu_all[pairs.i] + mu_all[pairs.j])
-    return pairs.sum_i(c[:, None] * (v_all[pairs.j] - v_all[pairs.i]))
+    lap.backend = backend
+    return lap.viscous_acceleration(pairs, v_all, m_all, rho_all, mu_all)
 
 
 # ------------------------------------------------------------ conservative divergence
