@@ -74,6 +74,10 @@ class TimeCfg(_Strict):
     adaptive: bool = Field(False, description="choose dt each step (CFL, viscous, body-force "
                            "limits; time.dt is then the largest step)")
     cfl: float = Field(0.25, gt=0.0, le=1.0, description="CFL safety factor (adaptive dt)")
+    scheme: Literal["first_order", "richardson"] = Field(
+        "first_order", description="time integration: first_order (the chapter's projection "
+        "step) or richardson (each step extrapolated from one step of dt and two of dt/2: "
+        "second order in dt, three step evaluations)")
     _fin = field_validator("dt", "t_end", "output_every")(_finite)
 
 

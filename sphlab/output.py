@@ -132,6 +132,7 @@ def run_dataset(sim, partial: bool = False) -> xr.Dataset:
         "pair_backend": str(sim.stepper.plist.backend),
         "neighbour_search": str(sim.stepper.plist.search),
         "threads": int(sim.stepper.threads),
+        "time_scheme": str(sim.stepper.num.time_scheme),
     }
     shift = getattr(sim, "shift_sigma_initial", None)
     if shift is not None:  # the Fickian shift's diffusion number at t = 0, and its limit

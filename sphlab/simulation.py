@@ -88,7 +88,8 @@ def numerics_from(cfg: RunConfig) -> Numerics:
                     shifting_coefficient=cfg.shifting.coefficient,
                     shifting_positions=cfg.shifting.positions,
                     shifting_interface=cfg.shifting.interface,
-                    shifting_wall_images=cfg.shifting.wall_images)
+                    shifting_wall_images=cfg.shifting.wall_images,
+                    time_scheme=cfg.time.scheme)
 
 
 def validate_setup(setup: SceneSetup) -> None:

@@ -115,6 +115,15 @@ class Numerics:
     #: the viscous term: ``morris`` (the chapter's) | ``consistent`` (fatehi_manzari's
     #: Laplacian on each velocity component, sphlab.correction.consistent_viscosity)
     viscous_term: str = "morris"
+    #: the time integration (``time.scheme``): ``first_order`` (the chapter's projection
+    #: step, first order in dt) | ``richardson`` (each step locally extrapolated from one
+    #: step of dt and two of dt/2: second order, three step evaluations;
+    #: :meth:`ISPHStepper.step`)
+    time_scheme: str = "first_order"
+
+
+#: accepted ``time.scheme`` values
+TIME_SCHEMES = ("first_order", "richardson")
 
 
 def composed_assembly(laplacian: Laplacian) -> bool:
@@ -199,6 +208,9 @@ class ISPHStepper:
         self.W0 = float(kernel.W(np.zeros(1), self.h)[0])
         self.r_c = kernel.radius(self.h)
         self.ones = np.ones(setup.n)
+        if self.num.time_scheme not in TIME_SCHEMES:
+            raise ValueError(f"time.scheme {self.num.time_scheme!r}; accepted: "
+                             f"{', '.join(TIME_SCHEMES)}")
         if self.num.pair_path not in ("fused", "reference"):
             raise ValueError(f"pair_path {self.num.pair_path!r}; accepted: fused, reference")
         if self.num.viscous_term not in correction.VISCOUS_TERMS:
@@ -564,11 +576,77 @@ class ISPHStepper:
         """Advance ``state`` in place by dt; returns what the step measured."""
         pairloops.set_threads(self.threads)
         with blas_threads(BLAS_THREADS):
-            if self.walls is not None:
-                return self._step_walls(state)
-            if self.num.pair_path == "reference":
-                return self._step_reference(state)
-            return self._step_fused(state)
+            if self.num.time_scheme == "richardson":
+                return self._step_richardson(state)
+            return self._step_once(state)
+
+    def _step_once(self, state: State) -> StepReport:
+        """One projection step of dt (the chapter's scheme, first order in time)."""
+        if self.walls is not None:
+            return self._step_walls(state)
+        if self.num.pair_path == "reference":
+            return self._step_reference(state)
+        return self._step_fused(state)
+
+    def _step_richardson(self, state: State) -> StepReport:
+        """A locally extrapolated step (``time.scheme: richardson``): from (x^n, v^n) one
+        projection step of dt gives (x_1, v_1), two steps of dt/2 give (x_2, v_2), and
+
+            x^{n+1} = 2 x_2 - x_1,   v^{n+1} = 2 v_2 - v_1,   p^{n+1} = p_2,
+
+        which cancels the first-order step's leading local error O(dt^2): the step is
+        second order in dt (global error O(dt^2)) for three step evaluations. The
+        differences x_2 - x_1 are taken across periodic sides (nearest image) and the
+        extrapolated positions wrapped and reflected into the box like any step's.
+        The report is the last half step's, with the three evaluations' solver
+        iterations, timings, searches and reflections summed."""
+        t_start = time.perf_counter()
+        dt = float(self.dt)
+        t0, step0 = state.t, state.step
+        hist = list(getattr(self, "_p_hist", []))  # the warm start's pressures
+        # (p^n itself, not a copy: the warm start recognises its history by identity)
+        full = State(x=state.x.copy(), v=state.v.copy(), p=state.p, t=t0, step=step0)
+        reports = [self._step_once(full)]
+        self._p_hist = hist  # the half steps start from p^n's history, not p_1's
+        self.dt = 0.5 * dt
+        try:
+            reports.append(self._step_once(state))
+            reports.append(self._step_once(state))
+        finally:
+            self.dt = dt
+        rep = reports[-1]
+        # 2 x_2 - x_1, wrapped across periodic sides and mirrored off walls
+        x_new, v_new, n_ref, depth = self.reflect_into_box(
+            self.extrapolate_positions(full.x, state.x), 2.0 * state.v - full.v)
+        if self.walls is not None:
+            x_new, v_new, n_in = self.walls.push_out(x_new, v_new, t0 + dt)
+            n_ref += n_in
+        state.x, state.v = x_new, v_new
+        state.t, state.step = t0 + dt, step0 + 1
+        for k in ("solver_iterations", "setup_seconds", "solver_seconds",
+                  "neighbour_seconds", "operator_seconds", "n_reflected"):
+            setattr(rep, k, sum(getattr(r, k) for r in reports))
+        rep.n_reflected += n_ref
+        rep.max_outside = max(depth, *(r.max_outside for r in reports))
+        rep.solver_converged = all(r.solver_converged for r in reports)
+        rep.solver_info = next((r.solver_info for r in reports if r.solver_info), 0)
+        rep.solver_residual = max(r.solver_residual for r in reports)
+        searches = [r.extra.get("neighbour_search") for r in reports]
+        if all(isinstance(s, bool) for s in searches):
+            rep.extra["neighbour_search"] = any(searches)
+        rep.extra["richardson_evaluations"] = 3
+        rep.step_seconds = time.perf_counter() - t_start
+        return rep
+
+    def extrapolate_positions(self, x_1: np.ndarray, x_2: np.ndarray) -> np.ndarray:
+        """2 x_2 - x_1 with x_2 - x_1 the nearest image across periodic sides (one of the
+        two may have wrapped and the other not); not yet wrapped into the box."""
+        d = x_2 - x_1
+        x0, x1, y0, y1 = self.setup.bounds
+        for axis, size, side in ((0, x1 - x0, "left"), (1, y1 - y0, "bottom")):
+            if self.setup.sides[side].kind == "periodic":
+                d[:, axis] -= np.round(d[:, axis] / size) * size
+        return x_2 + d
 
     def initial_guess(self, K, f: np.ndarray, p_prev: np.ndarray | None
                       ) -> np.ndarray | None:
