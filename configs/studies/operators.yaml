@@ -6,6 +6,9 @@
 #   corr+visc   renormalised,                      consistent viscosity, cleary_monaghan,  pyamg_rs
 #   consistent  renormalised,                      consistent viscosity, fatehi_manzari,   direct
 #   exact       renormalised,                      Morris,               exact_projection, direct
+# and corr+visc again with the locally extrapolated step (time.scheme: richardson: second
+# order in dt, three step evaluations), the configuration whose Taylor-Green error
+# converges (docs/operators.md, session 11).
 # (fatehi_manzari, non-symmetric, refuses the CG-type solvers: sphlab.compat; the
 # exact projection D diag(1/m) D^T diag(V) is symmetric, but direct is its fastest) on the
 # Taylor-Green vortex (exact solution: relative L1 error), the vortex spin-down and
@@ -41,14 +44,20 @@ axes:
     labels: [pyamg_rs, direct]
     physical: false
   particles.n: [2500, 10000]
+  scheme:
+    key: time.scheme
+    values: [first_order, richardson]
 cases:
-  - {correction: none, viscous: morris, laplacian: cleary_monaghan, solver: pyamg_rs}
+  - {correction: none, viscous: morris, laplacian: cleary_monaghan, solver: pyamg_rs,
+     scheme: first_order}
   - {correction: renormalised, viscous: [morris, consistent], laplacian: cleary_monaghan,
-     solver: pyamg_rs}
+     solver: pyamg_rs, scheme: first_order}
+  - {correction: renormalised, viscous: consistent, laplacian: cleary_monaghan,
+     solver: pyamg_rs, scheme: richardson}
   - {correction: renormalised, viscous: consistent, laplacian: fatehi_manzari,
-     solver: direct}
+     solver: direct, scheme: first_order}
   - {correction: renormalised, viscous: morris, laplacian: exact_projection,
-     solver: direct}
+     solver: direct, scheme: first_order}
 set:
   time.t_end: 2.0
 reference:
