@@ -3,27 +3,34 @@
 (``numerics.viscous_term: consistent``, :func:`sphlab.correction.consistent_viscosity`).
 
 Two passes over the directed :class:`~sphlab.neighbours.Pairs`, each particle's pairs
-in their order (in parallel over the particles, a fixed order per particle: the results
-do not depend on the thread count):
+in their order (serially, or in parallel over the particles from two threads on: a fixed
+order per particle either way, so the results do not depend on the thread count):
 
-1. :func:`_particle_terms`: per particle the sums the numpy form takes with bincounts
-   (the moment M_i, Q^{mn}, eta^{ab}, P^{ab,mn}: 24 numbers), then in the same loop the
-   particle's 2x2 and 3x3 work: L_i = M_i^{-1} and its fallback
-   (:func:`sphlab.correction.invert`'s formulas), C_i, the condition test, beta_i from
-   C_i^T beta_i = (1, 1, 0) (Gaussian elimination with partial pivoting) and
-   eta_i = sum_k beta_k eta^{k};
-2. :func:`_pair_terms`: a_ij (the Cleary-Monaghan coefficient in the fallback rows) times
+1. :func:`_one_particle`: per particle the sums the numpy form takes with bincounts
+   (the moment M_i, Q^{mn}_l, and eta^{ab}_l and P^{ab,mn} as their 4 distinct cubic and
+   5 distinct quartic moments of s = V_j F_ij / r_ij^2: 18 numbers), then in the same
+   loop the particle's 2x2 and 3x3 work (:func:`_finish_particle`): L_i = M_i^{-1} and
+   its fallback (:func:`sphlab.correction.invert`'s formulas), C_i, the condition flag,
+   beta_i from C_i^T beta_i = (1, 1, 0) (Cramer's rule: the cofactors also give
+   |C_i^{-1}|_F) and eta_i = sum_k beta_k eta^{k};
+2. :func:`_one_row`: a_ij (the Cleary-Monaghan coefficient in the fallback rows) times
    2 / (rho_i + rho_j), stored and/or summed into the viscous acceleration
    sum_j a_ij (mu_i + mu_j)/2 (v_j - v_i).
 
 The condition test selects the rows of ``~(cond_2(C_i) < max_condition)`` without an SVD
-where it can: for a 3x3 matrix cond_2 <= cond_F <= 3 cond_2 (cond_F = |C|_F |C^{-1}|_F,
-the inverse from the adjugate), so cond_F below the limit is a good row and cond_F / 3
-above it a bad one, each with a relative margin (:func:`margin`) for the round-off of
-either evaluation; the rows between (and any non-finite cond_F) get numpy's
-``np.linalg.cond`` afterwards, the numpy form's own test. The per-pair and per-particle
-formulas are the numpy form's (same operands, mostly in the same order), so the results
-agree with it to round-off (tests/test_consistent_compiled.py).
+where it can: for a 3x3 matrix cond_2 <= cond_F <= 3 cond_2 (cond_F = |C|_F |C^{-1}|_F),
+so cond_F below the limit is a good row and cond_F / 3 above it a bad one, each with a
+relative margin (:func:`margin`) for the round-off of either evaluation; the rows between
+(and any non-finite cond_F) get numpy's ``np.linalg.cond`` afterwards, the numpy form's
+own test (:func:`_resolve`). The rows whose moment falls back need no test.
+
+:func:`viscosity_pairlist` does the same on a :class:`~sphlab.neighbours.PairList`'s
+undirected pairs (each pair read once a pass, its terms added to both ends; serial),
+without building ``PairList.directed()`` (~4 ms a step at 10^4 particles, as much as the
+compiled viscous term itself).
+
+The formulas are the numpy form's, rearranged (the symmetric moments summed once), so
+the results agree with it to round-off, not to the bit (tests/test_consistent_compiled.py).
 """
 
 from __future__ import annotations
@@ -139,6 +146,16 @@ if njit is not None:
             q11 += yy * vg1
             q20 += xy * vg0
             q21 += xy * vg1
+        _finish_particle(i, mxx, mxy, myy, q00, q01, q10, q11, q20, q21, c30, c21, c12,
+                         c03, c40, c31, c22, c13, c04, min_eig, max_cond, rel_margin,
+                         L_out, beta_out, eta_out, C_out, flag)
+
+    @_jit
+    def _finish_particle(i, mxx, mxy, myy, q00, q01, q10, q11, q20, q21, c30, c21, c12,
+                         c03, c40, c31, c22, c13, c04, min_eig, max_cond, rel_margin,
+                         L_out, beta_out, eta_out, C_out, flag):
+        """Particle i's 2x2 and 3x3 work from its sums (M_i; Q^{mn}_l; the cubic and
+        quartic moments c_pq = sum s x^p y^q of s = V_j F / r^2)."""
         # L_i = M_i^{-1}, the identity where lam_min(M_i) < min_eig (correction.invert)
         half_tr = 0.5 * (mxx + myy)
         lam_min = half_tr - np.sqrt(0.25 * (mxx - myy) ** 2 + mxy * mxy)
@@ -285,6 +302,113 @@ if njit is not None:
                      a_out, v_all, mu_all, acc)
 
 
+    @_jit
+    def _pairlist_sums(a, b, src_b, n_ff, dx, dy, xs, ys, F, V, n):
+        """Pass 1's sums on the undirected pairs of a PairList, to both ends (n, 18):
+        the b end of a fluid-fluid pair sees r_ba = -r_ab and grad W_ba = -grad W_ab
+        (the odd moments change sign), V of the other end; candidates beyond r_c have
+        F = 0 and add zeros."""
+        S = np.zeros((n, 18))
+        for k in range(a.shape[0]):
+            i = a[k]
+            x, y = pairloops._r_ab(dx, dy, xs, ys, i, b[k], k)
+            f = F[k]
+            xx = x * x
+            yy = y * y
+            xy = x * y
+            r2 = xx + yy
+            g0 = x * f
+            g1 = y * f
+            for end in range(2):
+                if end == 0:
+                    r = i
+                    Vj = V[src_b[k]]
+                    sg = 1.0
+                elif k < n_ff:
+                    r = b[k]
+                    Vj = V[i]
+                    sg = -1.0
+                else:
+                    break
+                c = -Vj * f
+                S[r, 0] += c * xx
+                S[r, 1] += c * xy
+                S[r, 2] += c * yy
+                vg0 = Vj * g0 * sg
+                vg1 = Vj * g1 * sg
+                S[r, 3] += xx * vg0
+                S[r, 4] += xx * vg1
+                S[r, 5] += yy * vg0
+                S[r, 6] += yy * vg1
+                S[r, 7] += xy * vg0
+                S[r, 8] += xy * vg1
+                sw = Vj * f / r2 if r2 > 0.0 else 0.0
+                sxx = sw * xx
+                syy = sw * yy
+                S[r, 9] += sg * (sxx * x)
+                S[r, 10] += sg * (sxx * y)
+                S[r, 11] += sg * (syy * x)
+                S[r, 12] += sg * (syy * y)
+                S[r, 13] += sxx * xx
+                S[r, 14] += sxx * xy
+                S[r, 15] += sxx * yy
+                S[r, 16] += syy * xy
+                S[r, 17] += syy * yy
+        return S
+
+    @_jit
+    def _pairlist_particles(S, min_eig, max_cond, rel_margin, L_out, beta_out, eta_out,
+                            C_out, flag):
+        for i in range(S.shape[0]):
+            _finish_particle(i, S[i, 0], S[i, 1], S[i, 2], S[i, 3], S[i, 4], S[i, 5],
+                             S[i, 6], S[i, 7], S[i, 8], S[i, 9], S[i, 10], S[i, 11],
+                             S[i, 12], S[i, 13], S[i, 14], S[i, 15], S[i, 16], S[i, 17],
+                             min_eig, max_cond, rel_margin, L_out, beta_out, eta_out,
+                             C_out, flag)
+
+    @_jit
+    def _pair_coefficient(x, y, f, Vj, bi, b0, b1, b2, e0, e1, l00, l01, l10, l11):
+        """a_ij (before k_ij) of one directed pair: r_ij = (x, y), grad W = F r_ij."""
+        if bi:
+            return -Vj * 2.0 * f
+        xx = x * x
+        yy = y * y
+        r2 = xx + yy
+        sw = Vj * f / r2 if r2 > 0.0 else 0.0
+        c = sw * (b0 * xx + b1 * yy + b2 * (x * y))
+        g0 = x * f
+        g1 = y * f
+        return c - Vj * (e0 * (l00 * g0 + l01 * g1) + e1 * (l10 * g0 + l11 * g1))
+
+    @_jit
+    def _pairlist_viscosity(a, b, src_b, n_ff, dx, dy, xs, ys, F, V, rho, mu, L, beta,
+                            eta, bad, vx, vy, n):
+        """Pass 2 on the undirected pairs: sum_j a_ij (mu_i + mu_j)/2 (v_j - v_i) to
+        both ends (the b end of a fluid-fluid pair with r_ba = -r_ab)."""
+        acc = np.zeros((n, 2))
+        for k in range(a.shape[0]):
+            i = a[k]
+            jb = b[k]
+            s = src_b[k]
+            x, y = pairloops._r_ab(dx, dy, xs, ys, i, jb, k)
+            f = F[k]
+            c = _pair_coefficient(x, y, f, V[s], bad[i], beta[i, 0], beta[i, 1],
+                                  beta[i, 2], eta[i, 0], eta[i, 1], L[i, 0], L[i, 1],
+                                  L[i, 2], L[i, 3])
+            c = c * 2.0 / (rho[i] + rho[s]) * 0.5 * (mu[i] + mu[s])
+            ux = vx[jb] - vx[i]
+            uy = vy[jb] - vy[i]
+            acc[i, 0] += c * ux
+            acc[i, 1] += c * uy
+            if k < n_ff:
+                c = _pair_coefficient(-x, -y, f, V[i], bad[jb], beta[jb, 0], beta[jb, 1],
+                                      beta[jb, 2], eta[jb, 0], eta[jb, 1], L[jb, 0],
+                                      L[jb, 1], L[jb, 2], L[jb, 3])
+                c = c * 2.0 / (rho[jb] + rho[i]) * 0.5 * (mu[jb] + mu[i])
+                acc[jb, 0] -= c * ux
+                acc[jb, 1] -= c * uy
+        return acc
+
 def _parallel() -> bool:
     """Whether the passes run in parallel over the particles (from two threads on, as
     the pair list's per-particle sums; the same results to the bit either way)."""
@@ -315,14 +439,22 @@ def particle_terms(pairs, m_all: np.ndarray, rho_all: np.ndarray, max_condition:
     run(ptr, order, j, _f64(r_ij), _f64(g), _f64(pairs.F), V_all,
                     float(MIN_EIGENVALUE if min_eigenvalue is None else min_eigenvalue),
                     float(max_condition), margin(max_condition), L, beta, eta, C, flag)
+    bad = _resolve(flag, C, max_condition)
+    return {"ptr": ptr, "order": order, "j": j, "V_all": V_all, "L": L, "beta": beta,
+            "eta": eta, "C": C, "bad": bad,
+            "n_undecided": int(np.count_nonzero(flag == UNDECIDED))}
+
+
+def _resolve(flag: np.ndarray, C: np.ndarray, max_condition: float) -> np.ndarray:
+    """The fallback rows: pass 1's BAD, and of its UNDECIDED rows those where numpy's
+    cond_2 (the numpy form's own test) is not below max_condition."""
     bad = flag == BAD
     und = np.flatnonzero(flag == UNDECIDED)
-    if len(und):  # numpy's own test on the few rows between the bounds
+    if len(und):
         with np.errstate(all="ignore"):
             cond = np.linalg.cond(C[und].reshape(-1, 3, 3))
         bad[und] = ~(cond < max_condition)
-    return {"ptr": ptr, "order": order, "j": j, "V_all": V_all, "L": L, "beta": beta,
-            "eta": eta, "C": C, "bad": bad, "n_undecided": len(und)}
+    return bad
 
 
 def _pass2(pairs, t: dict, rho_all, store: bool, v_all=None, mu_all=None):
@@ -353,3 +485,32 @@ def viscosity(pairs, v_all: np.ndarray, m_all: np.ndarray, rho_all: np.ndarray,
     :func:`sphlab.correction.consistent_viscosity` compiled, a_ij not stored."""
     t = particle_terms(pairs, m_all, rho_all, max_condition)
     return _pass2(pairs, t, rho_all, False, v_all, mu_all)[1], t["bad"]
+
+
+def viscosity_pairlist(plist, v: np.ndarray, m: np.ndarray, rho: np.ndarray,
+                       mu: np.ndarray, max_condition: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`viscosity` on a :class:`~sphlab.neighbours.PairList`'s undirected pairs
+    at its last update (fluid velocities v, per-particle m, rho, mu), without the
+    directed pairs (``PairList.directed``): each pair read once a pass, its terms added
+    to both ends (serial). The same sums as on ``plist.directed()`` to round-off (the
+    candidates beyond r_c add zeros)."""
+    from .correction import MIN_EIGENVALUE
+
+    n = plist.n_fluid
+    V = _f64(m) / _f64(rho)
+    dx, dy, xs, ys = plist.r_ab_args()
+    a, b, src_b, F = plist.a, plist.b, plist.src_b, _f64(plist.F)
+    S = _pairlist_sums(a, b, src_b, plist.n_ff, dx, dy, xs, ys, F, V, n)
+    L = np.empty((n, 4))
+    beta = np.empty((n, 3))
+    eta = np.empty((n, 2))
+    C = np.empty((n, 9))
+    flag = np.empty(n, dtype=np.int8)
+    _pairlist_particles(S, float(MIN_EIGENVALUE), float(max_condition),
+                        margin(max_condition), L, beta, eta, C, flag)
+    bad = _resolve(flag, C, max_condition)
+    v_all = plist.images.velocity(np.asarray(v, dtype=float))
+    acc = _pairlist_viscosity(a, b, src_b, plist.n_ff, dx, dy, xs, ys, F, V, _f64(rho),
+                              _f64(mu), L, beta, eta, bad, _f64(v_all[:, 0]),
+                              _f64(v_all[:, 1]), n)
+    return acc, bad

@@ -137,6 +137,26 @@ def consistent_viscosity(pairs, v_all: np.ndarray, m_all: np.ndarray, rho_all: n
     return lap.viscous_acceleration(pairs, v_all, m_all, rho_all, mu_all)
 
 
+def consistent_viscosity_pairs(plist, v: np.ndarray, m: np.ndarray, rho: np.ndarray,
+                               mu: np.ndarray, backend: str = "auto") -> np.ndarray:
+    """:func:`consistent_viscosity` on a :class:`~sphlab.neighbours.PairList` at its last
+    update (fluid velocities v, per-particle m, rho, mu): compiled on its undirected
+    pairs (sphlab.consistent_loops.viscosity_pairlist, no directed pairs built), or, with
+    ``backend`` numpy, the numpy form on ``plist.directed()``; the same to round-off."""
+    from . import pairloops, registry
+
+    lap = registry.create("laplacians", "fatehi_manzari")
+    if pairloops.resolve(backend) == "numba":
+        from . import consistent_loops
+
+        return consistent_loops.viscosity_pairlist(plist, v, m, rho, mu,
+                                                   lap.max_condition)[0]
+    pairs = plist.directed()
+    im = pairs.images
+    return consistent_viscosity(pairs, im.velocity(v), im.scalar(m), im.scalar(rho),
+                                im.scalar(mu), backend=backend)
+
+
 # ------------------------------------------------------------ conservative divergence
 #: ``exact_projection_conservative.consistency``: the constraints on the pair vectors
 CONSERVATIVE_CONSISTENCIES = ("linear", "symmetrised", "zeroth")

@@ -64,8 +64,8 @@ def _scene(kind: str, nx: int = 16, jitter: float = 0.2, seed: int = 3):
     if kind == "two_fluid":
         upper = xf[:, 1] > 0.5
         rho[upper], mu[upper] = 3.0, 0.05
-    m = rho * dx**2
     rng = np.random.default_rng(seed)
+    m = rho * dx**2 * (1.0 + 0.2 * rng.random(n))  # volumes V = m / rho that vary
     v = np.column_stack([np.sin(2 * np.pi * xf[:, 1]) + 0.1 * rng.standard_normal(n),
                          np.cos(2 * np.pi * xf[:, 0]) + 0.1 * rng.standard_normal(n)])
     return pairs, im.scalar(m), im.scalar(rho), im.scalar(mu), im.velocity(v)
@@ -211,3 +211,45 @@ def test_taylor_green_with_the_consistent_set_agrees_on_both_backends(monkeypatc
     assert np.max(np.abs(s1.x - s0.x)) <= 1e-12
     assert _rel(s1.v, s0.v) <= 1e-10
     assert _rel(s1.p, s0.p) <= 1e-10
+
+
+@pytest.mark.parametrize("sides, two_phase, compact", [
+    ("no_slip", False, False), ("periodic", False, True), ("periodic_x", True, False),
+    ("no_slip", True, True)])
+def test_pair_list_form_equals_the_numpy_form_on_its_directed_pairs(sides, two_phase,
+                                                                    compact):
+    """consistent_viscosity_pairs on the Verlet list's undirected pairs (both ends of
+    each, candidates beyond r_c included; compact: r_ab from the positions) against the
+    numpy form on plist.directed(); with max_condition inside the cond range the same
+    rows fall back."""
+    from test_performance_equivalence import _setup
+
+    from sphlab.neighbours import PairList
+
+    setup = _setup(400, sides=sides, two_phase=two_phase)
+    h = 1.3 * setup.dx
+    pl = PairList(setup.bounds, setup.sides, registry.create("kernels", "cubic_spline"), h,
+                  skin=0.3 * h, backend="numba")
+    if compact:
+        pl.compact_pairs = 0
+    pl.update(setup.x)
+    assert pl.compact == compact and pl.n_pairs > pl.n_ff > 0
+    pairs = pl.directed()
+    im = pairs.images
+    m = setup.m * (1.0 + 0.2 * np.random.default_rng(1).random(setup.n))  # V varies
+    m_all, rho_all, mu_all = im.scalar(m), im.scalar(setup.rho), im.scalar(setup.mu)
+    v_all = im.velocity(setup.v)
+    ref = correction.consistent_viscosity(pairs, v_all, m_all, rho_all, mu_all,
+                                          backend="numpy")
+    out = correction.consistent_viscosity_pairs(pl, setup.v, m, setup.rho, setup.mu)
+    assert _rel(out, ref) <= TOL
+    num = correction.consistent_viscosity_pairs(pl, setup.v, m, setup.rho, setup.mu,
+                                                backend="numpy")
+    assert np.array_equal(num, ref)
+    ref_c = _lap("numpy", max_condition=2.4)  # inside the clouds' cond(C_i) range
+    acc0 = ref_c.viscous_acceleration(pairs, v_all, m_all, rho_all, mu_all)
+    acc1, bad = CL.viscosity_pairlist(pl, setup.v, m, setup.rho, setup.mu, 2.4)
+    a0 = ref_c.pair_coefficients(pairs, m_all, rho_all)
+    assert 0 < ref_c.n_fallback == np.count_nonzero(bad) < pairs.n_fluid
+    assert np.array_equal(bad, _taylor_rows(pairs, a0, m_all, rho_all))
+    assert _rel(acc1, acc0) <= TOL
