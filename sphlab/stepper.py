@@ -603,11 +603,22 @@ class ISPHStepper:
         t_start = time.perf_counter()
         dt = float(self.dt)
         t0, step0 = state.t, state.step
-        hist = list(getattr(self, "_p_hist", []))  # the warm start's pressures
-        # (p^n itself, not a copy: the warm start recognises its history by identity)
-        full = State(x=state.x.copy(), v=state.v.copy(), p=state.p, t=t0, step=step0)
+        # the warm start (initial_guess) keeps two histories: the full steps' pressures
+        # and the half steps' (a step's pressure holds a part that scales as 1/dt: the
+        # divergence its projection leaves, so the two kinds differ; mixed, they cost
+        # ~1.5x the iterations). It recognises a history by the identity of its newest
+        # pressure, so the full step starts from the last full step's pressure itself.
+        hist = list(getattr(self, "_p_hist", []))
+        hist_full = getattr(self, "_p_hist_full", [])
+        if hist_full and len(hist_full[0]) == len(state.p):
+            self._p_hist, p_full = hist_full, hist_full[0]
+        else:
+            p_full = state.p
+        full = State(x=state.x.copy(), v=state.v.copy(), p=p_full, t=t0, step=step0)
         reports = [self._step_once(full)]
-        self._p_hist = hist  # the half steps start from p^n's history, not p_1's
+        self._p_hist_full = getattr(self, "_p_hist", []) if self.num.warm_start > 1 \
+            else [full.p]
+        self._p_hist = hist
         self.dt = 0.5 * dt
         try:
             reports.append(self._step_once(state))
