@@ -87,6 +87,14 @@ VARIANTS = {
     # the F-cycle (flat iterations on Poisson-disk starts; not symmetric: GMRES)
     "pyamg_rs_fb_F_gmres": {"name": "pyamg_rs", "sweep": "forward_backward", "cycle": "F",
                             "accel": "gmres"},
+    # session 11: a lower strength threshold (more strong connections: coarser levels,
+    # interpolation from more C points), alone and with a coarsest level of <= 300 rows
+    "pyamg_rs_fb_theta0.05": {"name": "pyamg_rs", "sweep": "forward_backward",
+                              "theta": 0.05},
+    "pyamg_rs_fb_theta0.05_mc300": {"name": "pyamg_rs", "sweep": "forward_backward",
+                                    "theta": 0.05, "max_coarse": 300},
+    "pyamg_rs_fb_theta0.1": {"name": "pyamg_rs", "sweep": "forward_backward",
+                             "theta": 0.1},
 }
 #: numerics of a variant other than the defaults (pair_backend auto: numba when installed)
 NUMERICS = {"pyamg_rs_fb_numpy": {"pair_backend": "numpy"}}
@@ -188,7 +196,8 @@ FAST_PHASES = (*PHASES, "loop")
 
 def fast_flows(threads: list[int], skins: list[float], steps: int, block: int,
                warmup: int, engines: list[str] | None = None,
-               smoothers: list[str] | None = None, unordered: bool = False) -> dict:
+               smoothers: list[str] | None = None, unordered: bool = False,
+               solvers: list[str] | None = None) -> dict:
     """Both runs of issue 15 through ``Simulation.run`` (the loop a user runs: checks,
     records) for every thread count and skin, in blocks of ``block`` steps taken in turn
     (machine noise hits every variant alike). Per step: wall and CPU time, the phases the
@@ -198,7 +207,9 @@ def fast_flows(threads: list[int], skins: list[float], steps: int, block: int,
     side by side (``pyamg``: pyamg's cycle under SciPy's CG; ``numba``: the compiled
     solve; None: the configs' own, ``auto``); ``smoothers``: the solver's ``smoother``
     values side by side (``gauss_seidel``, the configs'; ``jacobi``); ``unordered``: the
-    spin-down's Poisson-disk start in the sampler's order (before session 10)."""
+    spin-down's Poisson-disk start in the sampler's order (before session 10);
+    ``solvers``: names of ``VARIANTS`` (``pyamg_rs`` ones) whose keywords are set on the
+    configs' solver, side by side."""
     from sphlab import placement as P
     from sphlab.config import load, parse_set
     from sphlab.simulation import Simulation
@@ -206,12 +217,17 @@ def fast_flows(threads: list[int], skins: list[float], steps: int, block: int,
     P.SPATIAL_ORDER = not unordered
     sims, rows, marks_by = {}, {}, {}
     for run, (path, sets) in FAST_FLOWS.items():
-        for t, skin, engine, smoother in ((t, k, e, m) for t in threads for k in skins
-                                          for e in (engines or [None])
-                                          for m in (smoothers or [None])):
+        for t, skin, engine, smoother, sv in ((t, k, e, m, v) for t in threads for k in skins
+                                              for e in (engines or [None])
+                                              for m in (smoothers or [None])
+                                              for v in (solvers or [None])):
             extra = [] if engine is None else [f"solver.engine={engine}"]
             if smoother is not None:
                 extra.append(f"solver.smoother={smoother}")
+            if sv is not None:
+                if VARIANTS[sv]["name"] != "pyamg_rs":
+                    raise SystemExit(f"--solvers {sv}: the runs' solver is pyamg_rs")
+                extra += [f"solver.{k}={v}" for k, v in VARIANTS[sv].items() if k != "name"]
             cfg = load(HERE.parent / path,
                        parse_set([*sets, f"numerics.threads={t}", *extra]))
             sim = Simulation(cfg)
@@ -222,7 +238,8 @@ def fast_flows(threads: list[int], skins: list[float], steps: int, block: int,
                 st.plist.x_build = None  # search again with this skin
             key = f"{run}/threads={t}/skin={skin:g}" + (
                 "" if engine is None else f"/engine={engine}") + (
-                "" if smoother is None else f"/smoother={smoother}")
+                "" if smoother is None else f"/smoother={smoother}") + (
+                "" if sv is None else f"/solver={sv}")
             sims[key] = sim
             rows[key] = []
             orig = st.step
@@ -431,7 +448,8 @@ def fit_exponent(n: np.ndarray, t: np.ndarray) -> float:
 
 
 def report(cmp: dict | None, scal: list[dict] | None, solver: str,
-           placement: str = "lattice", unordered: bool = False) -> None:
+           placement: str = "lattice", unordered: bool = False,
+           stem: str | None = None) -> None:
     import xarray as xr
 
     ds = xr.Dataset(attrs={"title": "sphlab step cost (benchmarks/step_cost.py)",
@@ -528,7 +546,7 @@ def report(cmp: dict | None, scal: list[dict] | None, solver: str,
     from sphlab.output import write_atomic
 
     # one file per part (and per solver for the scaling), so parts can be rerun alone
-    stem = "step_cost_" + "_".join((["compare"] if cmp is not None else [])
+    stem = stem or "step_cost_" + "_".join((["compare"] if cmp is not None else [])
                                    + ([f"scaling_{solver}"] if scal else [])
                                    + (["poisson_disk"] if scal and placement != "lattice"
                                       else [])
@@ -554,9 +572,14 @@ def main() -> None:
     ap.add_argument("--smoothers", default=None,
                     help="fast_flows: the solver's smoother values side by side, e.g. "
                          "gauss_seidel,jacobi (default: the configs' own)")
+    ap.add_argument("--solvers", default=None,
+                    help="fast_flows: VARIANTS of pyamg_rs side by side, e.g. "
+                         "pyamg_rs_fb,pyamg_rs_fb_theta0.05_mc300 (their keywords set on "
+                         "the configs' solver)")
     ap.add_argument("--stem", default=None,
-                    help="fast_flows: the results file's name (default "
-                         "step_cost_fast_flows[_skins][_engines])")
+                    help="the results file's name (fast_flows: default "
+                         "step_cost_fast_flows[_skins][_engines]; scaling: default "
+                         "step_cost_scaling_<solver>[_poisson_disk])")
     ap.add_argument("--block", type=int, default=5,
                     help="fast_flows: steps of one variant before the next one's")
     ap.add_argument("--quick", action="store_true")
@@ -587,11 +610,13 @@ def main() -> None:
                                      a.warmup if a.warmup != 3 else 5,
                                      a.engines.split(",") if a.engines else None,
                                      a.smoothers.split(",") if a.smoothers else None,
-                                     a.unordered),
+                                     a.unordered,
+                                     a.solvers.split(",") if a.solvers else None),
                           a.stem or ("step_cost_fast_flows"
                                      + ("_skins" if len(skins) > 1 else "")
                                      + ("_engines" if a.engines else "")
                                      + ("_smoothers" if a.smoothers else "")
+                                     + ("_solvers" if a.solvers else "")
                                      + ("_unordered" if a.unordered else "")))
         return
     sizes = [int(s) for s in a.sizes.split(",")]
@@ -601,7 +626,7 @@ def main() -> None:
     cmp = compare(repeats) if a.part in ("all", "compare") else None
     scal = scaling(sizes, a.steps, a.warmup, a.solver, a.placement, a.unordered) \
         if a.part in ("all", "scaling") else None
-    report(cmp, scal, a.solver, a.placement, a.unordered)
+    report(cmp, scal, a.solver, a.placement, a.unordered, a.stem)
 
 
 if __name__ == "__main__":

@@ -116,6 +116,25 @@ def _check_omega(omega: float) -> float:
     return float(omega)
 
 
+def _check_theta(theta: float) -> float:
+    """The classical strength threshold of ``pyamg_rs``: a number in [0, 1)."""
+    if isinstance(theta, bool) or not isinstance(theta, (int, float)) \
+            or not (0.0 <= float(theta) < 1.0):
+        raise ValueError(f"theta (the classical strength threshold) must be a number in "
+                         f"[0, 1), e.g. 0.25 (pyamg's default) or 0.05, got {theta!r}")
+    return float(theta)
+
+
+def _check_max_coarse(max_coarse: int) -> int:
+    """The largest coarsest level an AMG hierarchy stops at: an integer >= 1."""
+    if isinstance(max_coarse, bool) or not isinstance(max_coarse, (int, np.integer)) \
+            or max_coarse < 1:
+        raise ValueError(f"max_coarse (rows of the coarsest level, solved by its "
+                         f"pseudo-inverse) must be an integer >= 1, e.g. 10 or 300, "
+                         f"got {max_coarse!r}")
+    return int(max_coarse)
+
+
 def _check_drop(theta: float) -> float:
     if not (0.0 <= theta < 1.0):
         raise ValueError(f"hierarchy_drop must be in [0, 1), got {theta}")
@@ -986,7 +1005,16 @@ class PyAMGRugeStuben(_AMGSolver):
     """Classical Ruge-Stuben AMG (pyamg) as the preconditioner of a Krylov method.
 
     ``accel``: ``"cg"`` (default), ``"bicgstab"``, ``"gmres"`` (restart 50) or ``None``
-    for stand-alone V-cycles. ``theta`` is the classical strength threshold.
+    for stand-alone V-cycles. ``theta`` is the classical strength threshold (in [0, 1),
+    default 0.25): a_ij is a strong connection of row i when |a_ij| >= theta max_k!=i |a_ik|.
+    On the SPH Laplacian, whose ~20 neighbour weights fall off smoothly with distance,
+    0.25 leaves each row a few strong neighbours; a lower threshold (0.05) makes more of
+    them strong, so the splitting coarsens faster (operator complexity 1.40 against 1.56
+    on the Poisson-disk spin-down) and interpolates from more C points, and the V-cycle's
+    iterations from zero grow less with N. ``max_coarse``: the size (rows) below which the
+    hierarchy stops, its coarsest level solved by a dense pseudo-inverse (an integer
+    >= 1, default 10); 300 takes two to three levels off a large hierarchy
+    (docs/performance.md, "Issue 15, session 11").
     ``second_pass`` (default on) runs the second pass of the Ruge-Stuben C/F splitting,
     which makes F points with a strong F-F connection and no common C point into C
     points: on Poisson-disk particles the first pass alone leaves such pairs, whose
@@ -1044,9 +1072,9 @@ class PyAMGRugeStuben(_AMGSolver):
         if rebuild_growth < 0:
             raise ValueError(f"rebuild_growth must be >= 0, got {rebuild_growth}")
         self.rebuild_growth = rebuild_growth
-        self.theta = theta
+        self.theta = _check_theta(theta)
         self.sweep = _check_sweep(sweep)
-        self.max_coarse = max_coarse
+        self.max_coarse = _check_max_coarse(max_coarse)
         _check_cycle(cycle, accel)
         self.cycle = cycle
         if not isinstance(second_pass, bool):

@@ -16,6 +16,7 @@ import pyamg
 import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
+from sphlab_plugins import amg_compiled
 from sphlab_plugins import solvers as S
 
 from sphlab.interfaces import SolveInfo, Solver
@@ -533,3 +534,40 @@ def test_cycles_and_their_krylov_methods(neumann, rhs, direct_neumann):
         assert (asym <= 1e-12) == symmetric, (cycle, asym)
     with pytest.raises(ValueError, match="cycle must be one of V, W, F, AMLI"):
         S.PyAMGRugeStuben(cycle="X")
+
+
+def test_ruge_stuben_theta_and_max_coarse_reach_the_hierarchy():
+    """``theta`` is the classical strength threshold pyamg builds with, and ``max_coarse``
+    where the hierarchy stops (session 11: theta 0.05 with max_coarse 300 keeps the
+    V-cycle's iterations from zero within 8-9 from 4,000 to 10^6 Poisson-disk particles):
+    the hierarchy is pyamg's own for those arguments, a lower theta coarsens faster, and
+    the compiled solve runs it with the same bits as pyamg's path."""
+    K, f, null = _spin_down_system(2500)
+    A = S._pruned(sp.csr_matrix(K))
+    built = {}
+    for theta, mc in ((0.25, 10), (0.05, 10), (0.05, 300)):
+        s = S.PyAMGRugeStuben(sweep="forward_backward", theta=theta, max_coarse=mc)
+        x, info = s.solve(K, f, nullspace=null)
+        assert info.converged
+        assert s.get_params()["theta"] == theta and s.get_params()["max_coarse"] == mc
+        ref = pyamg.ruge_stuben_solver(A, strength=("classical", {"theta": theta}),
+                                       CF=("RS", {"second_pass": True}), max_coarse=mc)
+        assert [lv.A.shape[0] for lv in s._ml.levels] == [lv.A.shape[0] for lv in ref.levels]
+        built[theta, mc] = (s._ml, x, info)
+        if amg_compiled.numba is not None:
+            assert s.engine_used == "numba" and s.engine_fallback is None
+            y, info_p = S.PyAMGRugeStuben(sweep="forward_backward", theta=theta,
+                                          max_coarse=mc, engine="pyamg").solve(
+                K, f, nullspace=null)
+            assert np.array_equal(x, y) and info_p.iterations == info.iterations
+    default, low, low300 = (built[k][0] for k in ((0.25, 10), (0.05, 10), (0.05, 300)))
+    assert low.operator_complexity() < default.operator_complexity() - 0.05
+    assert low.levels[1].A.shape[0] < default.levels[1].A.shape[0]
+    assert low.levels[-1].A.shape[0] <= 10 < low300.levels[-1].A.shape[0] <= 300
+    assert len(low300.levels) < len(low.levels)
+    for bad in (-0.1, 1.0, "0.05", True):
+        with pytest.raises(ValueError, match=r"theta .* \[0, 1\)"):
+            S.PyAMGRugeStuben(theta=bad)
+    for bad in (0, -5, 2.5, True, "300"):
+        with pytest.raises(ValueError, match="max_coarse .* integer >= 1"):
+            S.PyAMGRugeStuben(max_coarse=bad)
