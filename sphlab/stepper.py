@@ -450,7 +450,8 @@ class ISPHStepper:
         if self.num.viscous_term == "consistent":
             return correction.consistent_viscosity(pairs, v_all, self._all(pairs, self.m),
                                                    self._all(pairs, self.rho),
-                                                   self._all(pairs, self.mu))
+                                                   self._all(pairs, self.mu),
+                                                   backend=self.num.pair_backend)
         eta2 = self.num.viscosity_eta * self.h**2
         if self.uniform:
             # one fluid: m_j (mu_i + mu_j)/(rho_i rho_j) = 2 mu m / rho^2, a scalar
@@ -813,7 +814,8 @@ class ISPHStepper:
         # 2. intermediate velocity: viscosity (+ body force when the scene has one)
         if np.any(self.mu):
             eta2 = self.num.viscosity_eta * self.h**2
-            a = (self.viscous_acceleration(pl.directed(), v_n)
+            a = (correction.consistent_viscosity_pairs(pl, v_n, self.m, self.rho, self.mu,
+                                                       backend=self.num.pair_backend)
                  if self.num.viscous_term == "consistent" else
                  op.morris_viscosity_pairs(pl, op.velocity_components(pl, v_n), self.m,
                                            self.rho, self.mu, eta2, uniform=uni))
