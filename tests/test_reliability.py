@@ -502,6 +502,9 @@ def test_a_crash_inside_the_loop_is_recorded_with_its_traceback(tmp_path, capsys
     # periodic sides (shifted copies) and a moving lid
     ("reference/couette.yaml", {"particles.n": 200, "time.dt": 0.002, "time.t_end": 0.06,
                                 "time.output_every": 0.03}),
+    # the extrapolated step: its full steps' warm-start history is stepper state too
+    ("reference/taylor_green.yaml", {"particles.n": 256, "time.dt": 0.004, "time.t_end": 0.06,
+                                     "time.output_every": 0.03, "time.scheme": "richardson"}),
 ])
 def test_two_phase_and_periodic_runs_resume_bit_identically(tmp_path, config, over):
     """Issue 19 item 6: a resume from the previous checkpoint gives the uninterrupted
