@@ -188,6 +188,8 @@ FAST_FLOWS = {
     "taylor_green": ("configs/reference/taylor_green.yaml",
                      ["particles.n=14400", "time.dt=8.68e-4"]),
 }
+#: further runs ``--runs`` can add (the chapter study's longest job, session 8)
+EXTRA_RUNS = {"tank": ("configs/kelvin_helmholtz.yaml", [])}
 #: the published anchor: PySPH on the same Taylor-Green case (ms per step; issue 15)
 PYSPH_MS = {"ISPH serial": 144.0, "ISPH OpenMP": (120.0, 131.0),
             "SISPH serial": 107.0, "SISPH OpenMP": (60.0, 62.0)}
@@ -197,7 +199,7 @@ FAST_PHASES = (*PHASES, "loop")
 def fast_flows(threads: list[int], skins: list[float], steps: int, block: int,
                warmup: int, engines: list[str] | None = None,
                smoothers: list[str] | None = None, unordered: bool = False,
-               solvers: list[str] | None = None) -> dict:
+               solvers: list[str] | None = None, runs: list[str] | None = None) -> dict:
     """Both runs of issue 15 through ``Simulation.run`` (the loop a user runs: checks,
     records) for every thread count and skin, in blocks of ``block`` steps taken in turn
     (machine noise hits every variant alike). Per step: wall and CPU time, the phases the
@@ -209,14 +211,16 @@ def fast_flows(threads: list[int], skins: list[float], steps: int, block: int,
     values side by side (``gauss_seidel``, the configs'; ``jacobi``); ``unordered``: the
     spin-down's Poisson-disk start in the sampler's order (before session 10);
     ``solvers``: names of ``VARIANTS`` (``pyamg_rs`` ones) whose keywords are set on the
-    configs' solver, side by side."""
+    configs' solver, side by side; ``runs``: names of ``FAST_FLOWS`` or ``EXTRA_RUNS``
+    (default: the two of ``FAST_FLOWS``)."""
     from sphlab import placement as P
     from sphlab.config import load, parse_set
     from sphlab.simulation import Simulation
 
     P.SPATIAL_ORDER = not unordered
     sims, rows, marks_by = {}, {}, {}
-    for run, (path, sets) in FAST_FLOWS.items():
+    table = FAST_FLOWS | EXTRA_RUNS
+    for run, (path, sets) in ((r, table[r]) for r in (runs or FAST_FLOWS)):
         for t, skin, engine, smoother, sv in ((t, k, e, m, v) for t in threads for k in skins
                                               for e in (engines or [None])
                                               for m in (smoothers or [None])
@@ -329,7 +333,7 @@ def report_fast_flows(ff: dict, stem: str = "step_cost_fast_flows") -> None:
         "pysph_sisph_serial_ms": PYSPH_MS["SISPH serial"],
         "pysph_sisph_openmp_ms": list(PYSPH_MS["SISPH OpenMP"]),
         "runs": json.dumps({k: " ".join([p, *("--set " + x for x in s)])
-                            for k, (p, s) in FAST_FLOWS.items()})})
+                            for k, (p, s) in (FAST_FLOWS | EXTRA_RUNS).items()})})
     ds = ds.assign_coords(variant=names, phase=list(FAST_PHASES))
     V = ff["variants"]
     for key in ("median_wall", "mean_wall", "median_cpu", "mean_cpu", "loop_cpu_median"):
@@ -576,6 +580,10 @@ def main() -> None:
                     help="fast_flows: VARIANTS of pyamg_rs side by side, e.g. "
                          "pyamg_rs_fb,pyamg_rs_fb_theta0.05_mc300 (their keywords set on "
                          "the configs' solver)")
+    ap.add_argument("--runs", default=None,
+                    help="fast_flows: the runs, comma-separated, of "
+                         + ", ".join([*FAST_FLOWS, *EXTRA_RUNS])
+                         + " (default: spin_down,taylor_green)")
     ap.add_argument("--stem", default=None,
                     help="the results file's name (fast_flows: default "
                          "step_cost_fast_flows[_skins][_engines]; scaling: default "
@@ -611,7 +619,8 @@ def main() -> None:
                                      a.engines.split(",") if a.engines else None,
                                      a.smoothers.split(",") if a.smoothers else None,
                                      a.unordered,
-                                     a.solvers.split(",") if a.solvers else None),
+                                     a.solvers.split(",") if a.solvers else None,
+                                     a.runs.split(",") if a.runs else None),
                           a.stem or ("step_cost_fast_flows"
                                      + ("_skins" if len(skins) > 1 else "")
                                      + ("_engines" if a.engines else "")
