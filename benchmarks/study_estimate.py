@@ -1,6 +1,7 @@
 """Wall-time estimate of the chapter study from measured per-step costs (no full run).
 
     python benchmarks/study_estimate.py [--steps 12] [--warmup 3]
+    python benchmarks/study_estimate.py --solver theta=0.05,max_coarse=300 --stem NAME
 
 For each of the chapter's six cases (configs/*.yaml as configs/studies/thesis.yaml lists
 them: spin-down at both viscosities, both Rayleigh-Taylor perturbations, the rising drop,
@@ -70,6 +71,9 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=12)
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--solver", default="", help="e.g. name=pyamg_rs (solver.* overrides)")
+    ap.add_argument("--stem", default=None,
+                    help="the dataset's name under benchmarks/results/ (default: "
+                         "study_estimate[_<solver overrides>])")
     a = ap.parse_args()
     import yaml
 
@@ -109,7 +113,8 @@ def main() -> None:
     tag = "" if not solver else "_" + "_".join(f"{k}{v}" for k, v in solver.items())
     from sphlab.output import write_atomic
 
-    print(f"wrote {write_atomic(ds, ROOT / 'benchmarks' / 'results' / f'study_estimate{tag}.nc')}")
+    stem = a.stem or f"study_estimate{tag}"
+    print(f"wrote {write_atomic(ds, ROOT / 'benchmarks' / 'results' / f'{stem}.nc')}")
 
 
 if __name__ == "__main__":
