@@ -3,6 +3,7 @@
     python benchmarks/amg_candidate_runs.py                   # 8 runs, ~3 min at load 4
     python benchmarks/amg_candidate_runs.py --quick           # 6 steps after 2, smoke test
     python benchmarks/amg_candidate_runs.py --runs rayleigh_taylor,dam_break --steps 60
+    python benchmarks/amg_candidate_runs.py --runs rayleigh_taylor --t-start 3   # developed
 
 The candidate is ``solver: {name: pyamg_rs, sweep: forward_backward, theta: 0.05,
 max_coarse: 300}`` (docs/performance.md, "Issue 15, session 11"). Each run is its config
@@ -125,11 +126,29 @@ def build(run: str, label: str, threads: int):
                            else vars(cfg.solver))
 
 
-def measure(run: str, steps: int, warmup: int, block: int, threads: int) -> dict:
+def measure(run: str, steps: int, warmup: int, block: int, threads: int,
+            t_start: float = 0.0) -> dict:
     labels = ["configs", "candidate", *RUNS[run][2]]
     sims = {lab: build(run, lab, threads) for lab in labels}
+    status, pre = {}, {}
+    if t_start > 0:  # both runs to t_start unmeasured, in half seconds of flow in turn
+        t = 0.0
+        while t < t_start and len(status) < len(labels):
+            t = min(t + 0.5, t_start)
+            for lab in labels:
+                sim = sims[lab][0]
+                if lab not in status:
+                    sim.cfg.time.t_end = t
+                    sim.run(progress=False)
+                    if sim.status.status != "ok":
+                        status[lab] = f"{sim.status.status}: {sim.status.reason}"
+        for lab in labels:
+            rows = sims[lab][1]
+            pre[lab] = (len(rows), float(np.mean([x["its"] for x in rows])),
+                        int(sum(not x["converged"] for x in rows)))
+            rows.clear()  # the same list the step wrapper appends to
     load0 = os.getloadavg()[0]
-    done, k_block, status = 0, 0, {}
+    done, k_block = 0, 0
     while done < warmup + steps:
         k = warmup if done < warmup else min(block, warmup + steps - done)
         order = labels if k_block % 2 == 0 else labels[::-1]
@@ -169,7 +188,10 @@ def measure(run: str, steps: int, warmup: int, block: int, threads: int) -> dict
             "its_mean": float(np.mean([x["its"] for x in r])) if r else np.nan,
             "its_max": int(max(x["its"] for x in r)) if r else -1,
             "its_zero": cold[lab][0], "zero_converged": cold[lab][1],
-            "unconverged": int(sum(not x["converged"] for x in rows)),
+            "unconverged": int(sum(not x["converged"] for x in rows))
+            + pre.get(lab, (0, 0.0, 0))[2],
+            "pre_steps": pre.get(lab, (0, 0.0, 0))[0],
+            "pre_its_mean": pre.get(lab, (0, np.nan, 0))[1],
             "residual_max": float(max(x["residual"] for x in rows)) if rows else np.nan,
             "v_max": float(np.abs(st.v).max()),
             "dv_abs": float(np.abs(st.v - ref.state.v).max()) if same else np.nan,
@@ -206,6 +228,8 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=5)
     ap.add_argument("--block", type=int, default=5)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--t-start", type=float, default=0.0,
+                    help="run both to this time (s) unmeasured first: a developed flow")
     ap.add_argument("--quick", action="store_true", help="6 steps after 2, blocks of 2")
     ap.add_argument("--stem", default="amg_candidate_runs")
     a = ap.parse_args()
@@ -217,7 +241,7 @@ def main() -> None:
     res = {}
     for run in runs:
         t0 = time.perf_counter()
-        res[run] = d = measure(run, a.steps, a.warmup, a.block, a.threads)
+        res[run] = d = measure(run, a.steps, a.warmup, a.block, a.threads, a.t_start)
         c, s = d["solvers"]["configs"], d["solvers"]["candidate"]
         print(f"{run:28s} N={d['n']:>6,d} load {d['load'][0]:.1f}-{d['load'][1]:.1f} "
               f"({time.perf_counter() - t0:.0f} s)", flush=True)
@@ -230,6 +254,10 @@ def main() -> None:
                   f"max|v| {r['v_max']:.2e}, |dv| {r['dv_abs']:.1e}, /|v| {r['dv_rel']:.1e}, "
                   f"|dx|/dx {r['dx_rel']:.1e}, "
                   f"|dp|/|p| {r['dp_rel']:.1e}", flush=True)
+        if a.t_start > 0:
+            print("    before t_start: " + ", ".join(
+                f"{lab} {r['pre_steps']} steps, {r['pre_its_mean']:.2f} its"
+                for lab, r in d["solvers"].items()), flush=True)
         print(f"    candidate / configs, CPU median: {s['cpu_median'] / c['cpu_median']:.3f}",
               flush=True)
     import xarray as xr
@@ -240,7 +268,8 @@ def main() -> None:
                     key=["configs", "candidate", "rs_v"].index)
     keys = ("cpu_median", "cpu_mean", "wall_median", "solve_mean", "setup_mean", "its_mean",
             "its_max", "its_zero", "zero_converged", "unconverged", "residual_max", "v_max",
-            "dv_abs", "dv_rel", "dx_rel", "dp_rel", "steps", "t")
+            "dv_abs", "dv_rel", "dx_rel", "dp_rel", "steps", "t",
+            "pre_steps", "pre_its_mean")
     data = {k: np.full((len(runs), len(labels)), np.nan) for k in keys}
     stat = np.full((len(runs), len(labels)), "", dtype=object)
     for i, run in enumerate(runs):
@@ -268,7 +297,8 @@ def main() -> None:
         "solvers_used": json.dumps({r: {lab: d["solver"] for lab, d in
                                         res[r]["solvers"].items()} for r in runs},
                                    default=str),
-        "steps": a.steps, "warmup": a.warmup, "block": a.block, "threads": a.threads,
+        "steps": a.steps, "warmup": a.warmup, "t_start": a.t_start, "block": a.block,
+        "threads": a.threads,
         "machine": f"{os.cpu_count()} CPUs, shared",
         "note": "both solvers in one process, blocks in turn (order reversed every block); "
                 "dv_rel etc.: the solver's state against the configs' after the last step"})
