@@ -19,7 +19,10 @@ time: {dt: 0.001, t_end: 5.0, output_every: 0.5}
 physics: {viscosity: 0.0118, gravity: 1.0, viscosity_kind: dynamic}
 kernel: {name: cubic_spline, h_ratio: 1.3}
 laplacian: {name: cleary_monaghan}
-solver: {name: pyamg_rs, rtol: 1.0e-8, sweep: forward_backward}
+# AMG strength threshold 0.05 (pyamg: 0.25) and a coarsest level of up to 300 rows:
+# iterations nearly flat in N, 3-13 % cheaper steps (docs/performance.md, session 11)
+solver: {name: pyamg_rs, rtol: 1.0e-8, sweep: forward_backward, theta: 0.05,
+         max_coarse: 300}
 boundary: {name: hydrostatic_ghosts}
 shifting: {method: fickian}
 numerics: {interface_density: segment, gradient_correction: renormalised}

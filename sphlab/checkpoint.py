@@ -525,10 +525,16 @@ def restore(sim: Any, data: dict[str, Any]) -> None:
             A = sp.csr_matrix((arrays["solverA_data"], arrays["solverA_indices"],
                                arrays["solverA_indptr"]), shape=tuple(meta["solver_matrix"]))
             outer = np.random.get_state()
+            from .stepper import BLAS_THREADS, blas_threads
+
             try:  # the random numbers the original set-up drew, drawn again
                 if meta.get("solver_setup_rng") is not None:
                     np.random.set_state(_unpack_legacy_rng(meta["solver_setup_rng"], arrays))
-                sim.solver.setup(A)
+                # with the BLAS threads of the step, where the original set-up ran (the
+                # coarse level's dense pseudo-inverse is a LAPACK call whose round-off
+                # depends on the thread count once the level has a few hundred rows)
+                with blas_threads(BLAS_THREADS):
+                    sim.solver.setup(A)
             finally:
                 np.random.set_state(outer)
             _restore_object(sim.solver, solver_state)

@@ -19,7 +19,10 @@ time: {dt: 0.001, t_end: 14.0, output_every: 1.0}
 physics: {viscosity: 0.0118, gravity: 0.0}
 kernel: {name: cubic_spline, h_ratio: 1.3}
 laplacian: {name: cleary_monaghan}
-solver: {name: pyamg_rs, rtol: 1.0e-8, sweep: forward_backward}
+# AMG strength threshold 0.05 (pyamg: 0.25) and a coarsest level of up to 300 rows:
+# iterations nearly flat in N, 3-13 % cheaper steps (docs/performance.md, session 11)
+solver: {name: pyamg_rs, rtol: 1.0e-8, sweep: forward_backward, theta: 0.05,
+         max_coarse: 300}
 # The numerics of the dedicated two-phase scenes (configs/*.yaml, docs/two_phase.md):
 # gravity-consistent wall ghosts (no boundary layer), a relaxed start, Fickian shifting,
 # the default density check (1.0).
