@@ -73,6 +73,12 @@ class Phases:
         setattr(owner, attr, wrapped)
 
 
+#: the configs' solver section (configs/vortex_spindown.yaml: pyamg_rs, forward/backward
+#: sweeps, theta 0.05, max_coarse 300 since session 11)
+SOLVER = {"name": "pyamg_rs", "rtol": 1.0e-8, "sweep": "forward_backward", "theta": 0.05,
+          "max_coarse": 300}
+
+
 def child(n: int, steps: int, placement: str, rebuild_at: int = -1) -> dict:
     from sphlab_plugins import solvers as S
 
@@ -83,7 +89,7 @@ def child(n: int, steps: int, placement: str, rebuild_at: int = -1) -> dict:
 
     rss_start = rss_now()
     cfg = resolve({"scene": {"name": "vortex_spindown", "placement": placement},
-                   "solver": {"name": "pyamg_rs", "sweep": "forward_backward"}},
+                   "solver": SOLVER},
                   {"particles.n": n, "time.t_end": 100.0,
                    "time.dt": 1e-3 * float(np.sqrt(N_CHAPTER / n))})
     t0 = time.perf_counter()
@@ -160,7 +166,7 @@ def main() -> None:
     ds = xr.Dataset(coords={"n": n}, attrs={
         "title": "sphlab peak memory (benchmarks/peak_memory.py)",
         "placement": args.placement, "steps": args.steps,
-        "solver": "pyamg_rs, sweep forward_backward",
+        "solver": json.dumps(SOLVER),
         "rows": json.dumps([d["rows"] for d in out])})
     ds["peak_rss_bytes"] = ("n", [d["peak"] for d in out], {"units": "bytes"})
     ds["built_rss_bytes"] = ("n", [d["rss_built"] for d in out], {"units": "bytes"})
