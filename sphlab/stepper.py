@@ -255,6 +255,12 @@ class ISPHStepper:
         if self.walls is not None and any(s.kind == "open" for s in setup.sides.values()):
             raise ValueError("scene.sides: an open side is not available with boundary.name "
                              "= 'wall_particles'; accepted boundaries: the ghost plugins")
+        if self.free_surface is not None and self.num.time_scheme == "richardson":
+            # measured: the quick dam break gains energy and is stopped at t = 0.1 (the
+            # evaluations detect different surfaces, and 2 y_2 - y_1 amplifies the jumps)
+            raise ValueError("time.scheme = 'richardson' is not available with a free "
+                             "surface (free_surface.detection); accepted there: "
+                             "'first_order'")
         if self.free_surface is not None and self.walls is not None:
             raise ValueError("free_surface.detection: not available with boundary.name = "
                              "'wall_particles'; accepted boundaries: the ghost plugins")

@@ -143,3 +143,18 @@ def test_unknown_scheme_is_refused_naming_the_accepted_ones():
         C.load(TG, {"time.scheme": "rk4"})
     msg = str(err.value)
     assert "time.scheme" in msg and "first_order" in msg and "richardson" in msg
+
+
+def test_richardson_with_a_free_surface_is_refused_with_exit_code_2(tmp_path, capsys):
+    """The extrapolated step on the dam break gains energy within 0.1 s (the three
+    evaluations detect different surfaces): refused, naming the accepted scheme."""
+    from sphlab.cli import main
+
+    out = tmp_path / "db.nc"
+    rc = main(["run", str(ROOT / "configs" / "reference" / "dam_break.yaml"), "--quick",
+               "--no-plots", "--no-progress", "--set", "time.scheme=richardson",
+               "-o", str(out)])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "time.scheme" in err and "first_order" in err and "free surface" in err
+    assert not out.exists()
