@@ -95,6 +95,11 @@ VARIANTS = {
                                     "theta": 0.05, "max_coarse": 300},
     "pyamg_rs_fb_theta0.1": {"name": "pyamg_rs", "sweep": "forward_backward",
                              "theta": 0.1},
+    # the chapter configs' solver before session 11 (pyamg's theta and max_coarse), for
+    # --solvers comparisons: a variant's keywords are set on the configs' solver, which
+    # since session 11 is pyamg_rs_fb_theta0.05_mc300, so pyamg_rs_fb alone is that now
+    "pyamg_rs_fb_theta0.25": {"name": "pyamg_rs", "sweep": "forward_backward",
+                              "theta": 0.25, "max_coarse": 10},
 }
 #: numerics of a variant other than the defaults (pair_backend auto: numba when installed)
 NUMERICS = {"pyamg_rs_fb_numpy": {"pair_backend": "numpy"}}
@@ -594,7 +599,9 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--sizes", default="4000,16000,64000,256000,1000000")
     ap.add_argument("--solver", default="pyamg_rs_fb", choices=list(VARIANTS),
-                    help="the scaling part's solver (default: the configs' pyamg_rs_fb)")
+                    help="the scaling part's solver (default pyamg_rs_fb: the chapter "
+                         "configs' solver before session 11; theirs now: "
+                         "pyamg_rs_fb_theta0.05_mc300)")
     ap.add_argument("--child", type=int)
     ap.add_argument("--steps", type=int, default=8)
     ap.add_argument("--warmup", type=int, default=3)
