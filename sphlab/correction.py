@@ -143,10 +143,11 @@ def consistent_viscosity_pairs(plist, v: np.ndarray, m: np.ndarray, rho: np.ndar
     update (fluid velocities v, per-particle m, rho, mu): compiled on its undirected
     pairs (sphlab.consistent_loops.viscosity_pairlist, no directed pairs built), or, with
     ``backend`` numpy, the numpy form on ``plist.directed()``; the same to round-off."""
-    from . import pairloops, registry
+    from . import registry
 
     lap = registry.create("laplacians", "fatehi_manzari")
-    if pairloops.resolve(backend) == "numba":
+    lap.backend = backend
+    if lap.compiled():  # the Laplacian's own backend rule
         from . import consistent_loops
 
         return consistent_loops.viscosity_pairlist(plist, v, m, rho, mu,

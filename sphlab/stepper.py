@@ -170,6 +170,12 @@ class StepReport:
     extra: dict = field(default_factory=dict)
 
 
+def _max_speed(v: np.ndarray) -> float:
+    """max |v_i| over the particles (0 for none)."""
+    v2 = np.einsum("ij,ij->i", v, v)
+    return float(np.sqrt(np.max(v2))) if v2.size else 0.0
+
+
 def _apply_divergence(D: tuple, v: np.ndarray) -> np.ndarray:
     """D v = D_x v^x + D_y v^y of a Laplacian's own divergence (PoissonSystem.divergence)."""
     return D[0] @ v[:, 0] + D[1] @ v[:, 1]
@@ -393,9 +399,7 @@ class ISPHStepper:
         limit = self.shift_limit()
         if limit is None:
             return None
-        v2 = np.einsum("ij,ij->i", v, v)
-        v_max = float(np.sqrt(np.max(v2))) if v2.size else 0.0
-        return float(self.shift_number(v_max, self.dt if dt is None else dt)), limit
+        return float(self.shift_number(_max_speed(v), self.dt if dt is None else dt)), limit
 
     def choose_dt(self, state: State, cfl: float = 0.25, dt_max: float | None = None
                   ) -> float:
@@ -407,8 +411,7 @@ class ISPHStepper:
         :meth:`shift_limit`; with the default A = 2 and the cubic spline it is above the
         advective one), and the cap ``dt_max`` (default: the configured dt)."""
         limits = [self.dt_max if dt_max is None else float(dt_max)]
-        v2 = np.einsum("ij,ij->i", state.v, state.v)
-        v_max = float(np.sqrt(np.max(v2))) if v2.size else 0.0
+        v_max = _max_speed(state.v)
         if v_max > 0:
             limits.append(cfl * self.h / v_max)
             shift = self.shift_limit()
@@ -606,7 +609,7 @@ class ISPHStepper:
         differences x_2 - x_1 are taken across periodic sides (nearest image) and the
         extrapolated positions wrapped and reflected into the box like any step's.
         The report is the last half step's, with the three evaluations' solver
-        iterations, timings, searches and reflections summed."""
+        iterations, timings and reflections summed (a search in any of them counts)."""
         t_start = time.perf_counter()
         dt = float(self.dt)
         t0, step0 = state.t, state.step
