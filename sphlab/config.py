@@ -110,9 +110,14 @@ class NumericsCfg(_Strict):
     gradient_correction: Literal["none", "renormalised"] = Field(
         "none", description="kernel-gradient correction L_i = M_i^-1 (Bonet & Lok 1999) of "
         "the divergence, the pressure gradient and the shift's velocity gradients")
-    viscous_term: Literal["morris", "consistent"] = Field(
+    viscous_term: Literal["morris", "consistent", "consistent_two_scale"] = Field(
         "morris", description="viscous term: Morris et al. 1997 (the chapter's) | the "
-        "second-order consistent Laplacian (fatehi_manzari) on each velocity component")
+        "second-order consistent Laplacian (fatehi_manzari) on each velocity component | "
+        "that Laplacian extrapolated in the smoothing length from h and viscous_inner_h h "
+        "(its O(h^2) kernel smoothing cancelled)")
+    viscous_inner_h: float = Field(
+        1.0 / 1.3, gt=0.0, lt=1.0, description="consistent_two_scale: the inner smoothing "
+        "length as a fraction of h (default 1/1.3: the particle spacing at h/dx = 1.3)")
     divergence_wall_images: Literal["ghosts", "slip"] = Field(
         "ghosts", description="velocity of the wall images in the PPE's divergence of v*: "
         "the wall treatment's (ghosts) | the free-slip mirror of the source's (slip: the "

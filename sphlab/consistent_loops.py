@@ -488,18 +488,21 @@ def viscosity(pairs, v_all: np.ndarray, m_all: np.ndarray, rho_all: np.ndarray,
 
 
 def viscosity_pairlist(plist, v: np.ndarray, m: np.ndarray, rho: np.ndarray,
-                       mu: np.ndarray, max_condition: float) -> tuple[np.ndarray, np.ndarray]:
+                       mu: np.ndarray, max_condition: float, F: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`viscosity` on a :class:`~sphlab.neighbours.PairList`'s undirected pairs
     at its last update (fluid velocities v, per-particle m, rho, mu), without the
     directed pairs (``PairList.directed``): each pair read once a pass, its terms added
     to both ends (serial). The same sums as on ``plist.directed()`` to round-off (the
-    candidates beyond r_c add zeros)."""
+    candidates beyond r_c add zeros). ``F``: W'(r)/r of each candidate pair at another
+    smoothing length (the two-scale term's inner one, sphlab.correction.pairlist_F);
+    default ``plist.F``."""
     from .correction import MIN_EIGENVALUE
 
     n = plist.n_fluid
     V = _f64(m) / _f64(rho)
     dx, dy, xs, ys = plist.r_ab_args()
-    a, b, src_b, F = plist.a, plist.b, plist.src_b, _f64(plist.F)
+    a, b, src_b, F = plist.a, plist.b, plist.src_b, _f64(plist.F if F is None else F)
     S = _pairlist_sums(a, b, src_b, plist.n_ff, dx, dy, xs, ys, F, V, n)
     L = np.empty((n, 4))
     beta = np.empty((n, 3))

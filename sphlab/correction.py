@@ -115,7 +115,10 @@ def contract(L: np.ndarray, T: np.ndarray) -> np.ndarray:
 
 
 #: viscous terms (``numerics.viscous_term``)
-VISCOUS_TERMS = ("morris", "consistent")
+VISCOUS_TERMS = ("morris", "consistent", "consistent_two_scale")
+#: ``numerics.viscous_inner_h``'s default: the two-scale term's inner smoothing length
+#: h_1 = s h, the particle spacing at the configs' h/dx = 1.3
+TWO_SCALE_INNER = 1.0 / 1.3
 
 
 def consistent_viscosity(pairs, v_all: np.ndarray, m_all: np.ndarray, rho_all: np.ndarray,
@@ -156,6 +159,91 @@ def consistent_viscosity_pairs(plist, v: np.ndarray, m: np.ndarray, rho: np.ndar
     im = pairs.images
     return consistent_viscosity(pairs, im.velocity(v), im.scalar(m), im.scalar(rho),
                                 im.scalar(mu), backend=backend)
+
+
+# ------------------------------------------------------------ the two-scale viscous term
+def two_scale_weights(s: float) -> tuple[float, float]:
+    """(a, b) of the two-scale viscous term a lap_{h_1} + b lap_h, h_1 = s h (0 < s < 1).
+
+    The consistent Laplacian's leading error is the kernel's smoothing, C h^2 grad^4 v
+    (C a moment of the kernel, the same at every h); a + b = 1 keeps it exact for
+    quadratics and a s^2 + b = 0 cancels the h^2 term (Richardson extrapolation in the
+    smoothing length, i.e. a fourth-order two-width kernel): a = 1/(1 - s^2),
+    b = -s^2/(1 - s^2)."""
+    s = float(s)
+    if not 0.0 < s < 1.0:
+        raise ValueError(f"numerics.viscous_inner_h = {s!r}; accepted: 0 < s < 1 (the "
+                         "inner smoothing length as a fraction of h)")
+    return 1.0 / (1.0 - s * s), -s * s / (1.0 - s * s)
+
+
+def two_scale_dt_factor(s: float) -> float:
+    """Factor on the explicit viscous limit 0.125 h^2 / nu for the two-scale term: its
+    spectral radius is at most a |lap_{h_1}| ~ a |lap_h| / s^2, so s^2 / a = s^2 (1 - s^2)
+    (0.24 at the default s = 1/1.3; measured on a periodic lattice the radius is 2.5x
+    lap_h's, so the bound is conservative by 1.7x)."""
+    a, _ = two_scale_weights(s)
+    return float(s) ** 2 / a
+
+
+def rescaled_pairs(pairs, h1: float):
+    """The same pairs with the kernel evaluated at smoothing length h1 <= pairs.h (W, F,
+    grad_W; the pairs beyond the kernel's radius at h1 get zeros)."""
+    import dataclasses
+
+    W, dW = pairs.kernel.W_and_dW_dr(pairs.r, h1)
+    F = np.divide(dW, pairs.r, out=np.zeros_like(pairs.r), where=pairs.r > 0)
+    return dataclasses.replace(pairs, W=np.asarray(W, dtype=float), F=F,
+                               grad_W=pairs.r_ij * F[:, None], h=float(h1))
+
+
+def pairlist_F(plist, h1: float) -> np.ndarray:
+    """F = W'(r)/r at smoothing length h1 <= plist.h on a PairList's candidate pairs at
+    its last update (zero beyond the list's own radius, as ``plist.F``)."""
+    r = plist.r
+    dW = plist.kernel.dW_dr(r, h1)
+    F = np.divide(dW, r, out=np.zeros_like(r), where=r > 0)
+    F *= plist.inside
+    return F
+
+
+def two_scale_viscosity(pairs, v_all: np.ndarray, m_all: np.ndarray, rho_all: np.ndarray,
+                        mu_all: np.ndarray, s: float = TWO_SCALE_INNER,
+                        backend: str = "auto") -> np.ndarray:
+    """``numerics.viscous_term: consistent_two_scale`` (length/time^2, (N, 2)): a times
+    :func:`consistent_viscosity` at h_1 = s h plus b times it at h
+    (:func:`two_scale_weights`), on the same pairs. Exact for quadratic velocities like
+    the consistent term; on a lattice its error on the Taylor-Green mode is 1/23 of it at
+    h/dx = 1.3, s = 1/1.3 (benchmarks/tg_viscous_truncation.py)."""
+    a, b = two_scale_weights(s)
+    inner = consistent_viscosity(rescaled_pairs(pairs, s * pairs.h), v_all, m_all, rho_all,
+                                 mu_all, backend=backend)
+    outer = consistent_viscosity(pairs, v_all, m_all, rho_all, mu_all, backend=backend)
+    return a * inner + b * outer
+
+
+def two_scale_viscosity_pairs(plist, v: np.ndarray, m: np.ndarray, rho: np.ndarray,
+                              mu: np.ndarray, s: float = TWO_SCALE_INNER,
+                              backend: str = "auto") -> np.ndarray:
+    """:func:`two_scale_viscosity` on a :class:`~sphlab.neighbours.PairList` at its last
+    update (the compiled undirected form, or the numpy form on ``plist.directed()``)."""
+    from . import registry
+
+    a, b = two_scale_weights(s)
+    lap = registry.create("laplacians", "fatehi_manzari")
+    lap.backend = backend
+    if lap.compiled():
+        from . import consistent_loops
+
+        inner = consistent_loops.viscosity_pairlist(plist, v, m, rho, mu, lap.max_condition,
+                                                    F=pairlist_F(plist, s * plist.h))[0]
+        outer = consistent_loops.viscosity_pairlist(plist, v, m, rho, mu,
+                                                    lap.max_condition)[0]
+        return a * inner + b * outer
+    pairs = plist.directed()
+    im = pairs.images
+    return two_scale_viscosity(pairs, im.velocity(v), im.scalar(m), im.scalar(rho),
+                               im.scalar(mu), s=s, backend=backend)
 
 
 # ------------------------------------------------------------ conservative divergence

@@ -82,7 +82,7 @@ def numerics_from(cfg: RunConfig) -> Numerics:
                     interface_density=n.interface_density,
                     pair_backend=n.pair_backend, threads=n.threads,
                     gradient_correction=n.gradient_correction,
-                    viscous_term=n.viscous_term,
+                    viscous_term=n.viscous_term, viscous_inner_h=n.viscous_inner_h,
                     divergence_wall_images=n.divergence_wall_images,
                     shifting=cfg.shifting.method,
                     shifting_coefficient=cfg.shifting.coefficient,

@@ -115,6 +115,9 @@ class Numerics:
     #: the viscous term: ``morris`` (the chapter's) | ``consistent`` (fatehi_manzari's
     #: Laplacian on each velocity component, sphlab.correction.consistent_viscosity)
     viscous_term: str = "morris"
+    #: ``consistent_two_scale``'s inner smoothing length h_1 = viscous_inner_h h
+    #: (sphlab.correction.two_scale_weights)
+    viscous_inner_h: float = correction.TWO_SCALE_INNER
     #: the time integration (``time.scheme``): ``first_order`` (the chapter's projection
     #: step, first order in dt) | ``richardson`` (each step locally extrapolated from one
     #: step of dt and two of dt/2: second order, three step evaluations;
@@ -222,6 +225,8 @@ class ISPHStepper:
         if self.num.viscous_term not in correction.VISCOUS_TERMS:
             raise ValueError(f"numerics.viscous_term {self.num.viscous_term!r}; accepted: "
                              f"{', '.join(correction.VISCOUS_TERMS)}")
+        if self.num.viscous_term == "consistent_two_scale":
+            correction.two_scale_weights(self.num.viscous_inner_h)  # 0 < s < 1
         if self.num.gradient_correction not in correction.GRADIENT_CORRECTIONS:
             raise ValueError(f"numerics.gradient_correction {self.num.gradient_correction!r}; "
                              f"accepted: {', '.join(correction.GRADIENT_CORRECTIONS)}")
@@ -419,10 +424,17 @@ class ISPHStepper:
                 limits.append(shift / self.shift_number(v_max, 1.0))
         nu_max = float(np.max(self.mu / self.rho)) if self.mu.size else 0.0
         if nu_max > 0:
-            limits.append(0.125 * self.h**2 / nu_max)
+            limits.append(0.125 * self.h**2 / nu_max * self.viscous_dt_factor())
         if self.gravity is not None:
             limits.append(0.25 * np.sqrt(self.h / float(np.linalg.norm(self.gravity))))
         return float(min(limits))
+
+    def viscous_dt_factor(self) -> float:
+        """Factor on the explicit viscous limit: 1, or the two-scale term's
+        (:func:`sphlab.correction.two_scale_dt_factor`)."""
+        if self.num.viscous_term == "consistent_two_scale":
+            return correction.two_scale_dt_factor(self.num.viscous_inner_h)
+        return 1.0
 
     # ------------------------------------------------------------------ pieces
     def images(self, x: np.ndarray) -> Images:
@@ -461,6 +473,12 @@ class ISPHStepper:
                                                    self._all(pairs, self.rho),
                                                    self._all(pairs, self.mu),
                                                    backend=self.num.pair_backend)
+        if self.num.viscous_term == "consistent_two_scale":
+            return correction.two_scale_viscosity(pairs, v_all, self._all(pairs, self.m),
+                                                  self._all(pairs, self.rho),
+                                                  self._all(pairs, self.mu),
+                                                  s=self.num.viscous_inner_h,
+                                                  backend=self.num.pair_backend)
         eta2 = self.num.viscosity_eta * self.h**2
         if self.uniform:
             # one fluid: m_j (mu_i + mu_j)/(rho_i rho_j) = 2 mu m / rho^2, a scalar
@@ -823,11 +841,16 @@ class ISPHStepper:
         # 2. intermediate velocity: viscosity (+ body force when the scene has one)
         if np.any(self.mu):
             eta2 = self.num.viscosity_eta * self.h**2
-            a = (correction.consistent_viscosity_pairs(pl, v_n, self.m, self.rho, self.mu,
-                                                       backend=self.num.pair_backend)
-                 if self.num.viscous_term == "consistent" else
-                 op.morris_viscosity_pairs(pl, op.velocity_components(pl, v_n), self.m,
-                                           self.rho, self.mu, eta2, uniform=uni))
+            if self.num.viscous_term == "consistent":
+                a = correction.consistent_viscosity_pairs(pl, v_n, self.m, self.rho, self.mu,
+                                                          backend=self.num.pair_backend)
+            elif self.num.viscous_term == "consistent_two_scale":
+                a = correction.two_scale_viscosity_pairs(pl, v_n, self.m, self.rho, self.mu,
+                                                         s=self.num.viscous_inner_h,
+                                                         backend=self.num.pair_backend)
+            else:
+                a = op.morris_viscosity_pairs(pl, op.velocity_components(pl, v_n), self.m,
+                                              self.rho, self.mu, eta2, uniform=uni)
             v_star = v_n + dt * a
             del a
         else:
