@@ -8,7 +8,9 @@
 #   exact       renormalised,                      Morris,               exact_projection, direct
 # and corr+visc again with the locally extrapolated step (time.scheme: richardson: second
 # order in dt, three step evaluations), the configuration whose Taylor-Green error
-# converges (docs/operators.md, session 11).
+# converges (docs/operators.md, session 11), and with the two-scale consistent viscous
+# term (numerics.viscous_term: consistent_two_scale, the kernel's h^2 smoothing error
+# cancelled: session 12).
 # (fatehi_manzari, non-symmetric, refuses the CG-type solvers: sphlab.compat; the
 # exact projection D diag(1/m) D^T diag(V) is symmetric, but direct is its fastest) on the
 # Taylor-Green vortex (exact solution: relative L1 error), the vortex spin-down and
@@ -32,7 +34,7 @@ axes:
     values: [none, renormalised]
   viscous:
     key: numerics.viscous_term
-    values: [morris, consistent]
+    values: [morris, consistent, consistent_two_scale]
   laplacian.name: [cleary_monaghan, fatehi_manzari, exact_projection]
   solver:
     key: solver
@@ -52,8 +54,8 @@ cases:
      scheme: first_order}
   - {correction: renormalised, viscous: [morris, consistent], laplacian: cleary_monaghan,
      solver: pyamg_rs, scheme: first_order}
-  - {correction: renormalised, viscous: consistent, laplacian: cleary_monaghan,
-     solver: pyamg_rs, scheme: richardson}
+  - {correction: renormalised, viscous: [consistent, consistent_two_scale],
+     laplacian: cleary_monaghan, solver: pyamg_rs, scheme: richardson}
   - {correction: renormalised, viscous: consistent, laplacian: fatehi_manzari,
      solver: direct, scheme: first_order}
   - {correction: renormalised, viscous: morris, laplacian: exact_projection,
