@@ -3,6 +3,7 @@
     python benchmarks/peak_memory.py                       # 10^6 particles, lattice, 4 steps
     python benchmarks/peak_memory.py --sizes 64000,256000,1000000 --steps 4
     python benchmarks/peak_memory.py --placement poisson_disk   # the configs' start (cached)
+    python benchmarks/peak_memory.py --build pyamg   # the hierarchy by pyamg.ruge_stuben_solver
 
 One fresh process per particle count runs the vortex spin-down of
 ``configs/vortex_spindown.yaml`` (pyamg_rs, forward/backward sweeps: the configs' solver;
@@ -79,7 +80,8 @@ SOLVER = {"name": "pyamg_rs", "rtol": 1.0e-8, "sweep": "forward_backward", "thet
           "max_coarse": 300}
 
 
-def child(n: int, steps: int, placement: str, rebuild_at: int = -1) -> dict:
+def child(n: int, steps: int, placement: str, rebuild_at: int = -1,
+          build: str = "lean") -> dict:
     from sphlab_plugins import solvers as S
 
     import sphlab.operators as op
@@ -89,7 +91,7 @@ def child(n: int, steps: int, placement: str, rebuild_at: int = -1) -> dict:
 
     rss_start = rss_now()
     cfg = resolve({"scene": {"name": "vortex_spindown", "placement": placement},
-                   "solver": SOLVER},
+                   "solver": {**SOLVER, "build": build}},
                   {"particles.n": n, "time.t_end": 100.0,
                    "time.dt": 1e-3 * float(np.sqrt(N_CHAPTER / n))})
     t0 = time.perf_counter()
@@ -127,18 +129,22 @@ def main() -> None:
     ap.add_argument("--placement", choices=("lattice", "poisson_disk"), default="lattice")
     ap.add_argument("--child", type=int)
     ap.add_argument("--tag", default="", help="suffix of the result file")
+    ap.add_argument("--build", choices=("lean", "pyamg"), default="lean",
+                    help="the solver's hierarchy build (lean: plugins/amg_setup.py, the "
+                         "default; pyamg: pyamg.ruge_stuben_solver itself, as before)")
     ap.add_argument("--rebuild-at", type=int, default=2,
                     help="step at which the hierarchy is rebuilt (as the adaptive rule "
                          "does when a solve converges slowly; -1: never forced)")
     args = ap.parse_args()
     if args.child is not None:
-        print(json.dumps(child(args.child, args.steps, args.placement, args.rebuild_at)))
+        print(json.dumps(child(args.child, args.steps, args.placement, args.rebuild_at,
+                               args.build)))
         return
     out = []
     for n in [int(s) for s in args.sizes.split(",")]:
         cmd = [sys.executable, str(Path(__file__).resolve()), "--child", str(n),
                "--steps", str(args.steps), "--placement", args.placement,
-               "--rebuild-at", str(args.rebuild_at)]
+               "--rebuild-at", str(args.rebuild_at), "--build", args.build]
         r = subprocess.run(cmd, capture_output=True, text=True, cwd=HERE.parent)
         if r.returncode != 0:
             print(r.stderr[-3000:], file=sys.stderr)
@@ -166,7 +172,7 @@ def main() -> None:
     ds = xr.Dataset(coords={"n": n}, attrs={
         "title": "sphlab peak memory (benchmarks/peak_memory.py)",
         "placement": args.placement, "steps": args.steps,
-        "solver": json.dumps(SOLVER),
+        "solver": json.dumps({**SOLVER, "build": args.build}),
         "rows": json.dumps([d["rows"] for d in out])})
     ds["peak_rss_bytes"] = ("n", [d["peak"] for d in out], {"units": "bytes"})
     ds["built_rss_bytes"] = ("n", [d["rss_built"] for d in out], {"units": "bytes"})

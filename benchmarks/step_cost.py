@@ -37,7 +37,8 @@ particles.n=14400 --set time.dt=8.68e-4`` (U = 1, CFL 0.1), for each thread coun
 (``numerics.threads``, ``--threads``) and Verlet skin (``--skins``, units of h), in
 blocks of steps taken in turn; 40 steps each after 5 of warm-up by default (``--engines
 pyamg,numba``: the solver's pyamg path and its compiled solve side by side;
-``--smoothers gauss_seidel,jacobi``: its Gauss-Seidel and damped-Jacobi smoothers). Reported:
+``--smoothers gauss_seidel,jacobi``: its Gauss-Seidel and damped-Jacobi smoothers;
+``--builds lean,pyamg``: its hierarchy built by plugins/amg_setup.py or by pyamg). Reported:
 median and mean wall, median and mean CPU per step, the split (neighbours, operators,
 setup, solve, rest: the step less those, i.e. shifting, predictor, corrector, the
 initial guess; loop: the run loop between steps, checks and records), searches, CG
@@ -204,7 +205,8 @@ FAST_PHASES = (*PHASES, "loop")
 def fast_flows(threads: list[int], skins: list[float], steps: int, block: int,
                warmup: int, engines: list[str] | None = None,
                smoothers: list[str] | None = None, unordered: bool = False,
-               solvers: list[str] | None = None, runs: list[str] | None = None) -> dict:
+               solvers: list[str] | None = None, runs: list[str] | None = None,
+               builds: list[str] | None = None) -> dict:
     """Both runs of issue 15 through ``Simulation.run`` (the loop a user runs: checks,
     records) for every thread count and skin, in blocks of ``block`` steps taken in turn
     (machine noise hits every variant alike). Per step: wall and CPU time, the phases the
@@ -217,7 +219,8 @@ def fast_flows(threads: list[int], skins: list[float], steps: int, block: int,
     spin-down's Poisson-disk start in the sampler's order (before session 10);
     ``solvers``: names of ``VARIANTS`` (``pyamg_rs`` ones) whose keywords are set on the
     configs' solver, side by side; ``runs``: names of ``FAST_FLOWS`` or ``EXTRA_RUNS``
-    (default: the two of ``FAST_FLOWS``)."""
+    (default: the two of ``FAST_FLOWS``); ``builds``: the solver's ``build`` values side
+    by side (``lean``, the default; ``pyamg``: pyamg.ruge_stuben_solver)."""
     from sphlab import placement as P
     from sphlab.config import load, parse_set
     from sphlab.simulation import Simulation
@@ -226,13 +229,15 @@ def fast_flows(threads: list[int], skins: list[float], steps: int, block: int,
     sims, rows, marks_by = {}, {}, {}
     table = FAST_FLOWS | EXTRA_RUNS
     for run, (path, sets) in ((r, table[r]) for r in (runs or FAST_FLOWS)):
-        for t, skin, engine, smoother, sv in ((t, k, e, m, v) for t in threads for k in skins
-                                              for e in (engines or [None])
-                                              for m in (smoothers or [None])
-                                              for v in (solvers or [None])):
+        for t, skin, engine, smoother, sv, bd in (
+                (t, k, e, m, v, b) for t in threads for k in skins
+                for e in (engines or [None]) for m in (smoothers or [None])
+                for v in (solvers or [None]) for b in (builds or [None])):
             extra = [] if engine is None else [f"solver.engine={engine}"]
             if smoother is not None:
                 extra.append(f"solver.smoother={smoother}")
+            if bd is not None:
+                extra.append(f"solver.build={bd}")
             if sv is not None:
                 if VARIANTS[sv]["name"] != "pyamg_rs":
                     raise SystemExit(f"--solvers {sv}: the runs' solver is pyamg_rs")
@@ -248,7 +253,8 @@ def fast_flows(threads: list[int], skins: list[float], steps: int, block: int,
             key = f"{run}/threads={t}/skin={skin:g}" + (
                 "" if engine is None else f"/engine={engine}") + (
                 "" if smoother is None else f"/smoother={smoother}") + (
-                "" if sv is None else f"/solver={sv}")
+                "" if sv is None else f"/solver={sv}") + (
+                "" if bd is None else f"/build={bd}")
             sims[key] = sim
             rows[key] = []
             orig = st.step
@@ -578,6 +584,9 @@ def main() -> None:
     ap.add_argument("--engines", default=None,
                     help="fast_flows: the solver's engine values side by side, e.g. "
                          "pyamg,numba (default: the configs' own, auto)")
+    ap.add_argument("--builds", default=None,
+                    help="fast_flows: the solver's build values side by side, e.g. "
+                         "lean,pyamg (default: the configs' own, lean)")
     ap.add_argument("--smoothers", default=None,
                     help="fast_flows: the solver's smoother values side by side, e.g. "
                          "gauss_seidel,jacobi (default: the configs' own)")
@@ -627,12 +636,14 @@ def main() -> None:
                                      a.smoothers.split(",") if a.smoothers else None,
                                      a.unordered,
                                      a.solvers.split(",") if a.solvers else None,
-                                     a.runs.split(",") if a.runs else None),
+                                     a.runs.split(",") if a.runs else None,
+                                     a.builds.split(",") if a.builds else None),
                           a.stem or ("step_cost_fast_flows"
                                      + ("_skins" if len(skins) > 1 else "")
                                      + ("_engines" if a.engines else "")
                                      + ("_smoothers" if a.smoothers else "")
                                      + ("_solvers" if a.solvers else "")
+                                     + ("_builds" if a.builds else "")
                                      + ("_unordered" if a.unordered else "")))
         return
     sizes = [int(s) for s in a.sizes.split(",")]
