@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pyamg
 import pytest
+from helpers_ppe import ppe_systems
 from pyamg.relaxation import relaxation
 from sphlab_plugins import amg_compiled as AC
 from sphlab_plugins import solvers as S
@@ -21,24 +22,7 @@ pytestmark = pytest.mark.skipif(not AC.available(), reason="numba is not install
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _systems(config: str, sets: dict, steps: int) -> list[tuple]:
-    """The PPE systems (K, f, x0, nullspace) that ``steps`` steps of a run solve."""
-    from sphlab import config as C
-    from sphlab.simulation import Simulation
-
-    sim = Simulation(C.load(ROOT / config, {"time.t_end": 1.0, **sets}))
-    systems = []
-    orig = sim.solver.solve
-
-    def spy(K, f, x0=None, nullspace=None, **kw):
-        systems.append((K.copy(), f.copy(), None if x0 is None else x0.copy(),
-                        None if nullspace is None else np.array(nullspace)))
-        return orig(K, f, x0=x0, nullspace=nullspace, **kw)
-
-    sim.solver.solve = spy
-    for _ in range(steps):
-        sim.stepper.step(sim.state)
-    return systems
+_systems = ppe_systems
 
 
 @pytest.fixture(scope="module")

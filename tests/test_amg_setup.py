@@ -7,35 +7,18 @@ nonzeros), which take pyamg's own; and the solver's solves with it, the same bit
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pyamg
 import pytest
 import scipy.sparse as sp
+from helpers_ppe import ppe_systems
 from sphlab_plugins import amg_setup as L
 from sphlab_plugins import solvers as S
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _ppe(config: str, sets: dict, steps: int) -> list[sp.csr_matrix]:
     """The PPE matrices that ``steps`` steps of a run solve."""
-    from sphlab import config as C
-    from sphlab.simulation import Simulation
-
-    sim = Simulation(C.load(ROOT / config, {"time.t_end": 1.0, **sets}))
-    mats = []
-    orig = sim.solver.solve
-
-    def spy(K, f, x0=None, nullspace=None, **kw):
-        mats.append(K.copy())
-        return orig(K, f, x0=x0, nullspace=nullspace, **kw)
-
-    sim.solver.solve = spy
-    for _ in range(steps):
-        sim.stepper.step(sim.state)
-    return mats
+    return [K for K, *_ in ppe_systems(config, sets, steps)]
 
 
 @pytest.fixture(scope="module")
