@@ -8,7 +8,8 @@ figure and a results dataset.
 
 ``--extra FAMILY:N:DT:L1:CPU_MS`` adds a row measured earlier (its run file gone; L1 as a
 fraction). CPU ms a step comes from each run's ``/usr/bin/time`` line in the log beside
-it (``taylor_green_table.cpu_per_step``).
+it (``taylor_green_table.cpu_per_step``; NaN without one), and the median wall ms a step
+from the dataset.
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def family(ds: xr.Dataset) -> str:
     scheme = ds.attrs.get("time_scheme", "first_order")
     ops = operators(ds)
-    name = "consistent" if "viscous_term=consistent" in ops else "default"
+    name = ("two-scale consistent" if "viscous_term=consistent_two_scale" in ops else
+            "consistent" if "viscous_term=consistent" in ops else "default")
     return f"{name}, {scheme}"
 
 
@@ -51,14 +53,16 @@ def main(argv=None) -> int:
             continue
         rows.append((family(ds), int(ds.attrs["n_particles"]), float(ds.attrs["dt"]),
                      float(ds.attrs["metric_l1_error"]),
-                     cpu_per_step(path, int(ds.attrs["n_steps"])) or np.nan))
+                     cpu_per_step(path, int(ds.attrs["n_steps"])) or np.nan,
+                     1e3 * float(ds.attrs.get("median_step_seconds", np.nan))))
     for e in args.extra:
         fam, n, dt, l1, cpu = e.split(":")
-        rows.append((fam, int(n), float(dt), float(l1), float(cpu)))
+        rows.append((fam, int(n), float(dt), float(l1), float(cpu), np.nan))
     rows.sort()
     fams = sorted({r[0] for r in rows})
-    print("| family | N | dt | L1 at t_end (%) | order from the previous N | CPU ms a step |")
-    print("|---|---|---|---|---|---|")
+    print("| family | N | dt | L1 at t_end (%) | order from the previous N | CPU ms a step "
+          "| median wall ms a step |")
+    print("|---|---|---|---|---|---|---|")
     import matplotlib
 
     matplotlib.use("Agg")
@@ -73,7 +77,7 @@ def main(argv=None) -> int:
         for k, r in enumerate(fr):
             o = (np.log(e[k - 1] / e[k]) / np.log(np.sqrt(n[k] / n[k - 1]))) if k else np.nan
             print(f"| {fam} | {r[1]} | {r[2]:g} | {100 * r[3]:.4f} | "
-                  f"{'' if k == 0 else f'{o:.2f}'} | {r[4]:.1f} |")
+                  f"{'' if k == 0 else f'{o:.2f}'} | {r[4]:.1f} | {r[5]:.1f} |")
         if len(fr) > 1:
             orders[fam] = float(-np.polyfit(np.log(np.sqrt(n)), np.log(e), 1)[0])
         ax.loglog(np.sqrt(n), 100 * e, "o-", label=f"{fam} (fit order {orders.get(fam, 0):.2f})")
@@ -97,7 +101,8 @@ def main(argv=None) -> int:
         {"l1_error": ("run", [r[3] for r in rows], {"units": "1"}),
          "n_particles": ("run", [r[1] for r in rows]),
          "dt": ("run", [r[2] for r in rows], {"units": "s"}),
-         "cpu_ms_per_step": ("run", [r[4] for r in rows], {"units": "ms"})},
+         "cpu_ms_per_step": ("run", [r[4] for r in rows], {"units": "ms"}),
+         "median_wall_ms_per_step": ("run", [r[5] for r in rows], {"units": "ms"})},
         coords={"family": ("run", [r[0] for r in rows])},
         attrs={"title": "Taylor-Green convergence by time scheme "
                         "(benchmarks/tg_scheme_convergence.py)",
