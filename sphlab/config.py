@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError,
 
 from . import registry
 from .compat import check_compatible
+from .correction import TWO_SCALE_INNER
 
 
 class ConfigError(ValueError):
@@ -116,7 +117,7 @@ class NumericsCfg(_Strict):
         "that Laplacian extrapolated in the smoothing length from h and viscous_inner_h h "
         "(its O(h^2) kernel smoothing cancelled)")
     viscous_inner_h: float = Field(
-        1.0 / 1.3, gt=0.0, lt=1.0, description="consistent_two_scale: the inner smoothing "
+        TWO_SCALE_INNER, gt=0.0, lt=1.0, description="consistent_two_scale: the inner smoothing "
         "length as a fraction of h (default 1/1.3: the particle spacing at h/dx = 1.3)")
     divergence_wall_images: Literal["ghosts", "slip"] = Field(
         "ghosts", description="velocity of the wall images in the PPE's divergence of v*: "

@@ -141,11 +141,14 @@ def consistent_viscosity(pairs, v_all: np.ndarray, m_all: np.ndarray, rho_all: n
 
 
 def consistent_viscosity_pairs(plist, v: np.ndarray, m: np.ndarray, rho: np.ndarray,
-                               mu: np.ndarray, backend: str = "auto") -> np.ndarray:
+                               mu: np.ndarray, backend: str = "auto",
+                               h: float | None = None) -> np.ndarray:
     """:func:`consistent_viscosity` on a :class:`~sphlab.neighbours.PairList` at its last
     update (fluid velocities v, per-particle m, rho, mu): compiled on its undirected
     pairs (sphlab.consistent_loops.viscosity_pairlist, no directed pairs built), or, with
-    ``backend`` numpy, the numpy form on ``plist.directed()``; the same to round-off."""
+    ``backend`` numpy, the numpy form on ``plist.directed()``; the same to round-off.
+    ``h``: the kernel's smoothing length, <= plist.h (default plist.h; the two-scale
+    term's inner one, :func:`pairlist_F` / :func:`rescaled_pairs`)."""
     from . import registry
 
     lap = registry.create("laplacians", "fatehi_manzari")
@@ -153,9 +156,12 @@ def consistent_viscosity_pairs(plist, v: np.ndarray, m: np.ndarray, rho: np.ndar
     if lap.compiled():  # the Laplacian's own backend rule
         from . import consistent_loops
 
+        F = None if h is None else pairlist_F(plist, h)
         return consistent_loops.viscosity_pairlist(plist, v, m, rho, mu,
-                                                   lap.max_condition)[0]
+                                                   lap.max_condition, F=F)[0]
     pairs = plist.directed()
+    if h is not None:
+        pairs = rescaled_pairs(pairs, h)
     im = pairs.images
     return consistent_viscosity(pairs, im.velocity(v), im.scalar(m), im.scalar(rho),
                                 im.scalar(mu), backend=backend)
@@ -226,24 +232,12 @@ def two_scale_viscosity_pairs(plist, v: np.ndarray, m: np.ndarray, rho: np.ndarr
                               mu: np.ndarray, s: float = TWO_SCALE_INNER,
                               backend: str = "auto") -> np.ndarray:
     """:func:`two_scale_viscosity` on a :class:`~sphlab.neighbours.PairList` at its last
-    update (the compiled undirected form, or the numpy form on ``plist.directed()``)."""
-    from . import registry
-
+    update: :func:`consistent_viscosity_pairs` at h_1 = s h and at h, combined."""
     a, b = two_scale_weights(s)
-    lap = registry.create("laplacians", "fatehi_manzari")
-    lap.backend = backend
-    if lap.compiled():
-        from . import consistent_loops
-
-        inner = consistent_loops.viscosity_pairlist(plist, v, m, rho, mu, lap.max_condition,
-                                                    F=pairlist_F(plist, s * plist.h))[0]
-        outer = consistent_loops.viscosity_pairlist(plist, v, m, rho, mu,
-                                                    lap.max_condition)[0]
-        return a * inner + b * outer
-    pairs = plist.directed()
-    im = pairs.images
-    return two_scale_viscosity(pairs, im.velocity(v), im.scalar(m), im.scalar(rho),
-                               im.scalar(mu), s=s, backend=backend)
+    inner = consistent_viscosity_pairs(plist, v, m, rho, mu, backend=backend,
+                                       h=s * plist.h)
+    outer = consistent_viscosity_pairs(plist, v, m, rho, mu, backend=backend)
+    return a * inner + b * outer
 
 
 # ------------------------------------------------------------ conservative divergence
